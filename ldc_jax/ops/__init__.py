@@ -1,0 +1,15 @@
+"""Pure differencing-convolution operators (NHWC activations, HWIO kernels)."""
+
+from ldc_jax.ops.centre import NEIGHBOUR_OFFSETS, iaicd, neighbour_centre, normalise_affinity
+from ldc_jax.ops.conv import cdc, conv2d, ricd_step, window_sum
+
+__all__ = [
+    "NEIGHBOUR_OFFSETS",
+    "cdc",
+    "conv2d",
+    "iaicd",
+    "neighbour_centre",
+    "normalise_affinity",
+    "ricd_step",
+    "window_sum",
+]

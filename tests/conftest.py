@@ -1,0 +1,20 @@
+"""Shared test set-up: the fixtures folder and a persistent compilation cache."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("LDC_SHARED", ROOT.parent / "shared"))
+FIXTURES = SHARED / "fixtures"
+
+
+def require_fixtures(*parts: str) -> Path:
+    """The path under ../shared/fixtures, or skip the test saying what is missing."""
+    path = FIXTURES.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"fixture {path} is absent (tests need ../shared beside the repository)")
+    return path

@@ -1,0 +1,97 @@
+"""Slow NumPy references for the operators: explicit loops over every window.
+
+Written independently of ``ldc_jax.ops`` (no lax, no padding helpers): each
+output pixel visits its window tap by tap and checks bounds by hand. All
+arithmetic in float64.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+OFFSETS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+
+
+def conv2d_loops(x, w, stride=1, dilation=1):
+    """Zero-padded, centred convolution: output pixel i samples input s*i + d*(t - k//2)."""
+    x, w = np.asarray(x, np.float64), np.asarray(w, np.float64)
+    n, h, wd, _ = x.shape
+    kh, kw, _, co = w.shape
+    ho, wo = (h - 1) // stride + 1, (wd - 1) // stride + 1
+    y = np.zeros((n, ho, wo, co))
+    for i in range(ho):
+        for j in range(wo):
+            for ty in range(kh):
+                for tx in range(kw):
+                    yy = stride * i + dilation * (ty - kh // 2)
+                    xx = stride * j + dilation * (tx - kw // 2)
+                    if 0 <= yy < h and 0 <= xx < wd:
+                        y[:, i, j, :] += x[:, yy, xx, :] @ w[ty, tx]
+    return y
+
+
+def cdc_loops(x, w, theta):
+    """Eq. 6, first line: theta * sum w (x[p0+pn] - x[p0]) + (1 - theta) * sum w x[p0+pn]."""
+    x, w = np.asarray(x, np.float64), np.asarray(w, np.float64)
+    n, h, wd, _ = x.shape
+    kh, kw, _, co = w.shape
+    y = np.zeros((n, h, wd, co))
+    for i in range(h):
+        for j in range(wd):
+            for ty in range(kh):
+                for tx in range(kw):
+                    yy, xx = i + ty - kh // 2, j + tx - kw // 2
+                    # Outside the image the neighbour is zero, but the centre is not.
+                    nb = x[:, yy, xx, :] if (0 <= yy < h and 0 <= xx < wd) else np.zeros_like(x[:, i, j, :])
+                    diff = nb - x[:, i, j, :]
+                    y[:, i, j, :] += theta * (diff @ w[ty, tx]) + (1 - theta) * (nb @ w[ty, tx])
+    return y
+
+
+def ricd_loops(x, w_large, w_small):
+    """Eq. 7: two windows of different sizes around the same p0, subtracted."""
+    return conv2d_loops(x, w_large) - conv2d_loops(x, w_small)
+
+
+def _border_index(i, size, mode):
+    if 0 <= i < size:
+        return i
+    if mode == "zero":
+        return None
+    if mode == "edge":
+        return 0 if i < 0 else size - 1
+    # reflect without repeating the edge pixel: -1 -> 1, size -> size - 2
+    return -i if i < 0 else 2 * (size - 1) - i
+
+
+def neighbour_centre_loops(x, affinity, pad="reflect"):
+    x, a = np.asarray(x, np.float64), np.asarray(affinity, np.float64)
+    n, h, wd, c = x.shape
+    out = np.zeros_like(x)
+    for b in range(n):
+        for i in range(h):
+            for j in range(wd):
+                for k, (dy, dx) in enumerate(OFFSETS):
+                    yy, xx = _border_index(i + dy, h, pad), _border_index(j + dx, wd, pad)
+                    if yy is None or xx is None:
+                        continue
+                    weight = a[b, k] if a.ndim == 2 else a[b, i, j, k]
+                    out[b, i, j, :] += weight * x[b, yy, xx, :]
+    return out
+
+
+def iaicd_input_loops(x, w, affinity, theta, pad="reflect"):
+    """Eq. 8 with theta: y[p0] = sum_n w[pn] (x[p0+pn] - theta * c[p0])."""
+    x, w = np.asarray(x, np.float64), np.asarray(w, np.float64)
+    centre = neighbour_centre_loops(x, affinity, pad)
+    n, h, wd, _ = x.shape
+    kh, kw, _, co = w.shape
+    y = np.zeros((n, h, wd, co))
+    for i in range(h):
+        for j in range(wd):
+            for ty in range(kh):
+                for tx in range(kw):
+                    yy, xx = i + ty - kh // 2, j + tx - kw // 2
+                    nb = x[:, yy, xx, :] if (0 <= yy < h and 0 <= xx < wd) else np.zeros_like(x[:, i, j, :])
+                    y[:, i, j, :] += (nb - theta * centre[:, i, j, :]) @ w[ty, tx]
+    return y
