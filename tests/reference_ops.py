@@ -75,7 +75,7 @@ def neighbour_centre_loops(x, affinity, pad="reflect"):
                     yy, xx = _border_index(i + dy, h, pad), _border_index(j + dx, wd, pad)
                     if yy is None or xx is None:
                         continue
-                    weight = a[b, k] if a.ndim == 2 else a[b, i, j, k]
+                    weight = {2: lambda: a[b, k], 4: lambda: a[b, i, j, k], 5: lambda: a[b, i, j, :, k]}[a.ndim]()
                     out[b, i, j, :] += weight * x[b, yy, xx, :]
     return out
 
@@ -94,4 +94,22 @@ def iaicd_input_loops(x, w, affinity, theta, pad="reflect"):
                     yy, xx = i + ty - kh // 2, j + tx - kw // 2
                     nb = x[:, yy, xx, :] if (0 <= yy < h and 0 <= xx < wd) else np.zeros_like(x[:, i, j, :])
                     y[:, i, j, :] += (nb - theta * centre[:, i, j, :]) @ w[ty, tx]
+    return y
+
+
+def conv_transpose_loops(x, w, stride=2, padding=1, output_padding=1):
+    """Scatter form: input pixel (i, j) adds x[i, j] @ w[ty, tx] at (s*i - p + ty, s*j - p + tx)."""
+    x, w = np.asarray(x, np.float64), np.asarray(w, np.float64)
+    n, h, wd, _ = x.shape
+    kh, kw, _, co = w.shape
+    ho = (h - 1) * stride - 2 * padding + kh + output_padding
+    wo = (wd - 1) * stride - 2 * padding + kw + output_padding
+    y = np.zeros((n, ho, wo, co))
+    for i in range(h):
+        for j in range(wd):
+            for ty in range(kh):
+                for tx in range(kw):
+                    yy, xx = stride * i - padding + ty, stride * j - padding + tx
+                    if 0 <= yy < ho and 0 <= xx < wo:
+                        y[:, yy, xx, :] += x[:, i, j, :] @ w[ty, tx]
     return y

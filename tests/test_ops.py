@@ -65,11 +65,15 @@ def test_ricd_step_matches_loops(k1, k2):
 
 
 @pytest.mark.parametrize("pad", ["reflect", "zero", "edge"])
-@pytest.mark.parametrize("per_pixel", [True, False])
-def test_neighbour_centre_matches_loops(pad, per_pixel):
+@pytest.mark.parametrize("kind", ["pixel", "image", "pixel_channel"])
+def test_neighbour_centre_matches_loops(pad, kind):
     rng = np.random.default_rng(3)
     x = _rand(rng, 2, 5, 7, 3)
-    a = _affinity(rng, 2, 5, 7, per_pixel)
+    a = {
+        "pixel": lambda: _affinity(rng, 2, 5, 7, True),
+        "image": lambda: _affinity(rng, 2, 5, 7, False),
+        "pixel_channel": lambda: _rand(rng, 2, 5, 7, 3, 9),
+    }[kind]()
     got = ops.neighbour_centre(jnp.asarray(x), jnp.asarray(a), pad=pad)
     np.testing.assert_allclose(got, ref.neighbour_centre_loops(x, a, pad), rtol=RTOL, atol=ATOL)
 
@@ -255,3 +259,15 @@ def test_clear_errors():
         ops.cdc(x, jnp.zeros((3, 3, 2, 2)), jnp.zeros(3))
     with pytest.raises(ValueError, match="pad"):
         ops.neighbour_centre(x, jnp.zeros((1, 9)), pad="wrap")
+
+
+@pytest.mark.parametrize("h,w,k,stride,padding,output_padding", [(4, 5, 3, 2, 1, 1), (3, 3, 3, 2, 1, 0), (5, 4, 5, 2, 2, 1)])
+def test_conv_transpose2d_matches_scatter_loops(h, w, k, stride, padding, output_padding):
+    rng = np.random.default_rng(h + 7 * w)
+    x, kern = _rand(rng, 2, h, w, 3), _rand(rng, k, k, 3, 2)
+    got = ops.conv_transpose2d(
+        jnp.asarray(x), jnp.asarray(kern), stride=stride, padding=padding, output_padding=output_padding
+    )
+    want = ref.conv_transpose_loops(x, kern, stride, padding, output_padding)
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=RTOL, atol=ATOL)

@@ -1,12 +1,13 @@
 """Pure differencing-convolution operators (NHWC activations, HWIO kernels)."""
 
 from ldc_jax.ops.centre import NEIGHBOUR_OFFSETS, iaicd, neighbour_centre, normalise_affinity
-from ldc_jax.ops.conv import cdc, conv2d, ricd_step, window_sum
+from ldc_jax.ops.conv import cdc, conv2d, conv_transpose2d, ricd_step, window_sum
 
 __all__ = [
     "NEIGHBOUR_OFFSETS",
     "cdc",
     "conv2d",
+    "conv_transpose2d",
     "iaicd",
     "neighbour_centre",
     "normalise_affinity",

@@ -37,7 +37,9 @@ def neighbour_centre(x: jax.Array, affinity: jax.Array, *, pad: BorderMode = "re
     Args:
       x: (N, H, W, C) activations.
       affinity: (N, H, W, 9) per-pixel or (N, 9) per-image weights, shared
-        over channels; index ``k`` as in the module docstring.
+        over channels, or (N, H, W, C, 9) per pixel and channel (a per-pixel
+        depthwise 3x3 kernel, GuideNet's guided convolution); index ``k`` as in
+        the module docstring.
       pad: border handling for neighbours outside the image: ``"reflect"``
         (mirror without repeating the edge, PyTorch's ReflectionPad2d, as the
         released code), ``"zero"`` or ``"edge"`` (replicate).
@@ -50,13 +52,15 @@ def neighbour_centre(x: jax.Array, affinity: jax.Array, *, pad: BorderMode = "re
         raise ValueError(f"pad must be one of {sorted(_PAD_MODES)}, got {pad!r}")
     n, h, w, _ = x.shape
     if affinity.shape == (n, 9):
-        a = affinity[:, None, None, :]
+        a = affinity[:, None, None, None, :]
     elif affinity.shape == (n, h, w, 9):
+        a = affinity[..., None, :]
+    elif affinity.shape == (n, h, w, x.shape[3], 9):
         a = affinity
     else:
         raise ValueError(
-            f"affinity must be (N, 9) = {(n, 9)} or (N, H, W, 9) = {(n, h, w, 9)}, "
-            f"got {tuple(affinity.shape)}"
+            f"affinity must be (N, 9) = {(n, 9)}, (N, H, W, 9) = {(n, h, w, 9)} or "
+            f"(N, H, W, C, 9) = {(n, h, w, x.shape[3], 9)}, got {tuple(affinity.shape)}"
         )
     if pad == "reflect" and (h < 2 or w < 2):
         raise ValueError(f"reflect padding needs H, W >= 2, got {h}x{w}")
@@ -67,7 +71,7 @@ def neighbour_centre(x: jax.Array, affinity: jax.Array, *, pad: BorderMode = "re
         shifted = jax.lax.dynamic_slice_in_dim(
             jax.lax.dynamic_slice_in_dim(padded, 1 + dy, h, axis=1), 1 + dx, w, axis=2
         )
-        centre = centre + a[..., k : k + 1] * shifted
+        centre = centre + a[..., k] * shifted
     return centre
 
 

@@ -179,3 +179,45 @@ def ricd_step(x: jax.Array, w_large: jax.Array, w_small: jax.Array) -> jax.Array
     ph, pw = (k1h - k2h) // 2, (k1w - k2w) // 2
     w_small_padded = jnp.pad(w_small.astype(w_large.dtype), ((ph, ph), (pw, pw), (0, 0), (0, 0)))
     return conv2d(x, w_large - w_small_padded)
+
+
+def conv_transpose2d(
+    x: jax.Array,
+    w: jax.Array,
+    *,
+    stride: int = 2,
+    padding: int = 1,
+    output_padding: int = 1,
+) -> jax.Array:
+    """Transposed convolution with PyTorch's ``ConvTranspose2d`` semantics.
+
+    Every input pixel ``x[i, j]`` scatters ``x[i, j] @ w[ty, tx]`` to output
+    ``(stride * i - padding + ty, stride * j - padding + tx)``; the output is
+    ``(H - 1) * stride - 2 * padding + k + output_padding`` high (``2 H`` for the
+    decoder's k=3, stride 2, padding 1, output_padding 1). Run as a convolution
+    of the stride-dilated input with the spatially flipped kernel.
+
+    Args:
+      x: (N, H, W, C_in).
+      w: (k, k', C_in, C_out): PyTorch's (C_in, C_out, k, k') weight with its
+        axes moved, not flipped.
+
+    Returns:
+      (N, H', W', C_out) in the dtype of ``x``.
+    """
+    _check_pair(x, w)
+    kh, kw = w.shape[:2]
+    if not 0 <= output_padding < stride or not 0 <= padding < min(kh, kw):
+        raise ValueError(
+            f"need 0 <= output_padding < stride and 0 <= padding < k, got stride={stride}, "
+            f"padding={padding}, output_padding={output_padding}, k={kh}x{kw}"
+        )
+    pads = [(k - 1 - padding, k - 1 - padding + output_padding) for k in (kh, kw)]
+    return jax.lax.conv_general_dilated(
+        x,
+        w[::-1, ::-1].astype(x.dtype),
+        window_strides=(1, 1),
+        padding=pads,
+        lhs_dilation=(stride, stride),
+        dimension_numbers=_DIMENSION_NUMBERS,
+    )

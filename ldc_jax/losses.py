@@ -1,0 +1,181 @@
+"""Losses: depth L2 and SCI's self-supervised illumination terms (paper Eq. 2, 9, 10).
+
+All arrays NHWC. Depth in metres; images and illumination in [0, 1].
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+
+Reduction = Literal["valid", "all"]
+YCbCrMode = Literal["true", "released"]
+
+VALID_DEPTH = 1e-3  # metres: ground truth above this counts as valid
+
+# SCI's RGB -> YCbCr matrix as its code multiplies it (row vector @ matrix) and offsets.
+_YCBCR = jnp.array([[0.257, -0.148, 0.439], [0.564, -0.291, -0.368], [0.098, 0.439, -0.071]])
+_YCBCR_BIAS = jnp.array([16.0, 128.0, 128.0]) / 255.0
+
+
+def depth_l2(pred: jax.Array, gt: jax.Array, *, reduction: Reduction = "valid") -> jax.Array:
+    """Squared depth error over pixels with ``gt > 1e-3``.
+
+    Args:
+      pred, gt: (N, H, W, 1) depth in metres; gt 0 where unknown.
+      reduction: ``"valid"`` (paper Eq. 9): mean over valid pixels (0 if there
+        are none); ``"all"`` (released ``MSE``): the masked squared error
+        averaged over all pixels, valid or not.
+    """
+    mask = (gt > VALID_DEPTH).astype(pred.dtype)
+    err = jnp.square((gt - pred) * mask)
+    if reduction == "all":
+        return jnp.mean(err)
+    if reduction == "valid":
+        return jnp.sum(err) / jnp.maximum(jnp.sum(mask), 1.0)
+    raise ValueError(f"reduction must be 'valid' or 'all', got {reduction!r}")
+
+
+def ycbcr(x: jax.Array, *, mode: YCbCrMode = "true") -> jax.Array:
+    """The guide image of SCI's smoothness weights.
+
+    Args:
+      x: (N, H, W, C) in [0, 1] with C = 1 (a grey stage input) or 3 (RGB).
+      mode: ``"true"``: per-pixel YCbCr for RGB, the luma Y for grey (R = G = B).
+        ``"released"``: what both released codes compute, reproduced for
+        parity: the NCHW memory of ``x`` cut into rows of 3 consecutive values,
+        each row multiplied by the matrix, and the result viewed back as
+        (N, C, H, W). That is not a colour transform (for grey it mixes
+        neighbouring pixels) and needs N * C * H * W divisible by 3.
+
+    Returns:
+      (N, H, W, C') with C' = 3 for RGB and 1 for grey.
+    """
+    n, h, w, c = x.shape
+    if c not in (1, 3):
+        raise ValueError(f"ycbcr expects 1 or 3 channels, got shape {tuple(x.shape)}")
+    if mode == "true":
+        if c == 1:
+            return x * jnp.sum(_YCBCR[:, 0]) + _YCBCR_BIAS[0]
+        return x @ _YCBCR.astype(x.dtype) + _YCBCR_BIAS.astype(x.dtype)
+    if mode == "released":
+        if (n * c * h * w) % 3:
+            raise ValueError(
+                f"the released YCbCr reshape needs N*C*H*W divisible by 3, got shape {tuple(x.shape)}"
+            )
+        rows = jnp.transpose(x, (0, 3, 1, 2)).reshape(-1, 3)
+        out = (rows @ _YCBCR.astype(x.dtype) + _YCBCR_BIAS.astype(x.dtype)).reshape(n, c, h, w)
+        return jnp.transpose(out, (0, 2, 3, 1))
+    raise ValueError(f"mode must be 'true' or 'released', got {mode!r}")
+
+
+def _shift_pair(a: jax.Array, dy: int, dx: int) -> tuple[jax.Array, jax.Array]:
+    """(a[p], a[p + (dy, dx)]) over the positions where both exist."""
+    h, w = a.shape[1:3]
+    ys, yt = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
+    xs, xt = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
+    return a[:, ys, xs], a[:, yt, xt]
+
+
+SMOOTH_OFFSETS: tuple[tuple[int, int], ...] = tuple(
+    (dy, dx) for dy in range(-2, 3) for dx in range(-2, 3) if (dy, dx) != (0, 0)
+)
+
+
+def sci_smoothness(
+    illumination: jax.Array, stage_input: jax.Array, *, sigma: float = 10.0, ycbcr_mode: YCbCrMode = "true"
+) -> jax.Array:
+    """SCI's smoothness L_s: 24 neighbours of a 5x5 window, edge-aware weights.
+
+    ``L_s = sum_{o in 5x5 \\ 0} mean_p( w_o(p) * sum_c |m_c(p + o) - m_c(p)| )``
+    with ``w_o(p) = exp(-sum_c |Y_c(p + o) - Y_c(p)|^2 / (2 sigma^2))``, each mean over
+    the pixels whose neighbour ``p + o`` lies inside the image (as released).
+
+    Args:
+      illumination: (N, H, W, C) the estimate m.
+      stage_input: (N, H, W, C) the stage input whose YCbCr gives the weights.
+    """
+    guide = ycbcr(stage_input, mode=ycbcr_mode).astype(jnp.float32)
+    m = illumination.astype(jnp.float32)
+    scale = -1.0 / (2.0 * sigma * sigma)
+    total = jnp.zeros((), jnp.float32)
+    for dy, dx in SMOOTH_OFFSETS:
+        g0, g1 = _shift_pair(guide, dy, dx)
+        m0, m1 = _shift_pair(m, dy, dx)
+        weight = jnp.exp(jnp.sum(jnp.square(g1 - g0), axis=-1) * scale)
+        total = total + jnp.mean(weight * jnp.sum(jnp.abs(m1 - m0), axis=-1))
+    return total
+
+
+def sci_fidelity(illumination: jax.Array, stage_input: jax.Array) -> jax.Array:
+    """SCI's fidelity L_f = mean((m - u)^2) over all pixels and channels."""
+    return jnp.mean(jnp.square(illumination.astype(jnp.float32) - stage_input.astype(jnp.float32)))
+
+
+def sci_loss(
+    stage_illuminations: Sequence[jax.Array],
+    stage_inputs: Sequence[jax.Array],
+    *,
+    fidelity_weight: float,
+    smooth_weight: float = 1.0,
+    sigma: float = 10.0,
+    ycbcr_mode: YCbCrMode = "true",
+) -> dict[str, jax.Array]:
+    """Sum over stages of ``fidelity_weight * L_f + smooth_weight * L_s``.
+
+    LDCNet as released: fidelity 0.5, smoothness 1; SCI itself: 1.5 and 1.
+
+    Returns:
+      ``{"fidelity": sum_s L_f, "smoothness": sum_s L_s, "total": weighted sum}``.
+    """
+    if len(stage_illuminations) != len(stage_inputs):
+        raise ValueError(
+            f"{len(stage_illuminations)} stage illuminations but {len(stage_inputs)} stage inputs"
+        )
+    fid = sum(sci_fidelity(m, u) for m, u in zip(stage_illuminations, stage_inputs))
+    smooth = sum(
+        sci_smoothness(m, u, sigma=sigma, ycbcr_mode=ycbcr_mode)
+        for m, u in zip(stage_illuminations, stage_inputs)
+    )
+    return {"fidelity": fid, "smoothness": smooth, "total": fidelity_weight * fid + smooth_weight * smooth}
+
+
+def ldcnet_loss(
+    outputs: dict,
+    gt: jax.Array,
+    *,
+    reduction: Reduction = "valid",
+    alpha: float = 0.15,
+    beta: float = 0.3,
+    ycbcr_mode: YCbCrMode = "true",
+) -> dict[str, jax.Array]:
+    """Paper Eq. 10: ``L = L2 + alpha * L_f + beta * L_s`` with L_f, L_s summed over stages.
+
+    The released ``MSE_and_SCI`` is ``L2 + 0.3 * sum_s (0.5 L_f + L_s)``: the same
+    with alpha = 0.15, beta = 0.3 and ``reduction="all"``.
+
+    Args:
+      outputs: the model's dict (``depth``, ``stage_inputs``, ``stage_illuminations``).
+      gt: (N, H, W, 1) ground-truth depth, metres.
+
+    Returns:
+      ``total``, ``depth_l2``, ``sci_fidelity``, ``sci_smoothness`` and
+      ``sci_sum`` (= sum_s (alpha/beta L_f + L_s), the released ``loss2``).
+    """
+    l2 = depth_l2(outputs["depth"], gt, reduction=reduction)
+    terms = {"depth_l2": l2, "sci_fidelity": jnp.zeros(()), "sci_smoothness": jnp.zeros(())}
+    total = l2
+    if outputs.get("stage_illuminations"):
+        sci = sci_loss(
+            outputs["stage_illuminations"],
+            outputs["stage_inputs"],
+            fidelity_weight=alpha / beta if beta else 0.0,
+            ycbcr_mode=ycbcr_mode,
+        )
+        terms.update(sci_fidelity=sci["fidelity"], sci_smoothness=sci["smoothness"], sci_sum=sci["total"])
+        total = l2 + alpha * sci["fidelity"] + beta * sci["smoothness"]
+    terms["total"] = total
+    return terms

@@ -1,0 +1,260 @@
+"""Parameter-holding building blocks (Flax NNX) that call the pure operators.
+
+Activations NHWC; kernels HWIO. Conventions follow the released PyTorch code
+so that its checkpoints load one to one:
+- ``Conv`` pads symmetrically (PyTorch ``padding=k//2``) and is initialised
+  with the released truncated normal (+-2 std, std = sqrt(1.3 * 2 / fan_in)).
+- ``BatchNorm`` uses PyTorch's momentum convention (new = (1 - m) old + m
+  batch, m = 0.1) and updates the running variance with the unbiased batch
+  variance, while normalising with the biased one.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from ldc_jax import ops
+
+Dtype = Any
+
+
+def released_conv_init(key: jax.Array, shape: tuple[int, ...], dtype: Dtype = jnp.float32) -> jax.Array:
+    """Truncated normal at +-2 std, std = sqrt(1.3 * 2 / (kh * kw * C_in)) for HWIO shapes."""
+    kh, kw, cin, _ = shape
+    std = math.sqrt(1.3 * 2.0 / (kh * kw * cin))
+    return (jax.random.truncated_normal(key, -2.0, 2.0, shape, jnp.float32) * std).astype(dtype)
+
+
+def torch_default_init(key: jax.Array, shape: tuple[int, ...], dtype: Dtype = jnp.float32) -> jax.Array:
+    """PyTorch's default conv init, kaiming_uniform(a=sqrt(5)): U(-1/sqrt(fan), 1/sqrt(fan)).
+
+    Used for the transposed convolutions, which the released init skips; their
+    PyTorch fan is computed from weight dim 1 (C_out) times the window.
+    """
+    kh, kw, _, cout = shape
+    bound = 1.0 / math.sqrt(kh * kw * cout)
+    return jax.random.uniform(key, shape, jnp.float32, -bound, bound).astype(dtype)
+
+
+class Conv(nnx.Module):
+    """2-D convolution, ``padding`` per side (default k // 2 * dilation)."""
+
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int,
+        kernel_size: int,
+        *,
+        stride: int = 1,
+        padding: int | None = None,
+        use_bias: bool = True,
+        dtype: Dtype | None = None,
+        param_dtype: Dtype = jnp.float32,
+        rngs: nnx.Rngs,
+    ):
+        shape = (kernel_size, kernel_size, in_features, out_features)
+        self.kernel = nnx.Param(released_conv_init(rngs.params(), shape, param_dtype))
+        self.bias = nnx.Param(jnp.zeros((out_features,), param_dtype)) if use_bias else None
+        self.stride = stride
+        self.padding = kernel_size // 2 if padding is None else padding
+        self.dtype = dtype
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        dtype = self.dtype or x.dtype
+        y = ops.conv2d(x.astype(dtype), self.kernel[...], stride=self.stride, padding=self.padding)
+        if self.bias is not None:
+            y = y + self.bias[...].astype(dtype)
+        return y
+
+
+class ConvTranspose(nnx.Module):
+    """PyTorch-style ``ConvTranspose2d`` without bias (k=3, stride 2, padding 1, output_padding 1)."""
+
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int,
+        kernel_size: int = 3,
+        *,
+        stride: int = 2,
+        padding: int = 1,
+        output_padding: int = 1,
+        dtype: Dtype | None = None,
+        param_dtype: Dtype = jnp.float32,
+        rngs: nnx.Rngs,
+    ):
+        shape = (kernel_size, kernel_size, in_features, out_features)
+        self.kernel = nnx.Param(torch_default_init(rngs.params(), shape, param_dtype))
+        self.stride, self.padding, self.output_padding = stride, padding, output_padding
+        self.dtype = dtype
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        dtype = self.dtype or x.dtype
+        return ops.conv_transpose2d(
+            x.astype(dtype),
+            self.kernel[...],
+            stride=self.stride,
+            padding=self.padding,
+            output_padding=self.output_padding,
+        )
+
+
+class BatchNorm(nnx.Module):
+    """Batch normalisation over N, H, W with PyTorch's statistics conventions.
+
+    In training mode the batch statistics are those of the whole batch the
+    function sees: under ``jax.jit`` with a sharded global batch that is the
+    global batch; under ``shard_map``/``pmap`` set ``axis_name`` to average
+    them across devices (synchronised BN).
+    """
+
+    def __init__(
+        self,
+        num_features: int,
+        *,
+        momentum: float = 0.1,
+        epsilon: float = 1e-5,
+        use_running_average: bool = False,
+        axis_name: str | None = None,
+        scale_init: Any = None,
+        dtype: Dtype | None = None,
+        param_dtype: Dtype = jnp.float32,
+        rngs: nnx.Rngs,
+    ):
+        scale = (
+            jnp.ones((num_features,), param_dtype)
+            if scale_init is None
+            else scale_init(rngs.params(), (num_features,), param_dtype)
+        )
+        self.scale = nnx.Param(scale)
+        self.bias = nnx.Param(jnp.zeros((num_features,), param_dtype))
+        self.mean = nnx.BatchStat(jnp.zeros((num_features,), jnp.float32))
+        self.var = nnx.BatchStat(jnp.ones((num_features,), jnp.float32))
+        self.momentum, self.epsilon = momentum, epsilon
+        self.use_running_average = use_running_average
+        self.axis_name = axis_name
+        self.dtype = dtype
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        dtype = self.dtype or x.dtype
+        if self.use_running_average:
+            mean, var = self.mean[...], self.var[...]
+        else:
+            xf = x.astype(jnp.float32)
+            mean = jnp.mean(xf, axis=(0, 1, 2))
+            mean_sq = jnp.mean(jnp.square(xf), axis=(0, 1, 2))
+            count = x.shape[0] * x.shape[1] * x.shape[2]
+            if self.axis_name is not None:
+                mean, mean_sq = jax.lax.pmean((mean, mean_sq), self.axis_name)
+                count = count * jax.lax.psum(1, self.axis_name)
+            var = jnp.maximum(mean_sq - jnp.square(mean), 0.0)
+            unbiased = var * (count / max(count - 1, 1))
+            m = self.momentum
+            self.mean[...] = (1 - m) * self.mean[...] + m * jax.lax.stop_gradient(mean)
+            self.var[...] = (1 - m) * self.var[...] + m * jax.lax.stop_gradient(unbiased)
+        inv = jax.lax.rsqrt(var + self.epsilon) * self.scale[...].astype(jnp.float32)
+        y = (x.astype(jnp.float32) - mean) * inv + self.bias[...].astype(jnp.float32)
+        return y.astype(dtype)
+
+
+class PReLU(nnx.Module):
+    """PReLU with one slope shared over channels (PyTorch ``nn.PReLU()``, init 0.25)."""
+
+    def __init__(self, init: float = 0.25, *, param_dtype: Dtype = jnp.float32):
+        self.slope = nnx.Param(jnp.full((1,), init, param_dtype))
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        return jnp.where(x >= 0, x, self.slope[...].astype(x.dtype) * x)
+
+
+class ConvBN(nnx.Module):
+    """Conv (optionally with bias) + BatchNorm + optional ReLU."""
+
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int,
+        kernel_size: int,
+        *,
+        stride: int = 1,
+        use_bias: bool = False,
+        relu: bool = True,
+        bn_scale_init: Any = None,
+        dtype: Dtype | None = None,
+        param_dtype: Dtype = jnp.float32,
+        rngs: nnx.Rngs,
+    ):
+        kw = dict(dtype=dtype, param_dtype=param_dtype, rngs=rngs)
+        self.conv = Conv(in_features, out_features, kernel_size, stride=stride, use_bias=use_bias, **kw)
+        self.bn = BatchNorm(out_features, scale_init=bn_scale_init, **kw)
+        self.relu = relu
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        y = self.bn(self.conv(x))
+        return jax.nn.relu(y) if self.relu else y
+
+
+class DeconvBN(nnx.Module):
+    """Transposed conv (x2 upsampling) + BatchNorm + ReLU: one decoder step."""
+
+    def __init__(self, in_features: int, out_features: int, *, dtype=None, param_dtype=jnp.float32, rngs: nnx.Rngs):
+        kw = dict(dtype=dtype, param_dtype=param_dtype, rngs=rngs)
+        self.conv = ConvTranspose(in_features, out_features, **kw)
+        self.bn = BatchNorm(out_features, **kw)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        return jax.nn.relu(self.bn(self.conv(x)))
+
+
+class BasicBlock(nnx.Module):
+    """ResNet BasicBlock: two 3x3 convs without bias, BN, ReLU; 1x1 conv + BN shortcut
+    when the stride or the width changes. ``final_relu=False`` leaves the sum as is."""
+
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int,
+        *,
+        stride: int = 1,
+        final_relu: bool = True,
+        dtype: Dtype | None = None,
+        param_dtype: Dtype = jnp.float32,
+        rngs: nnx.Rngs,
+    ):
+        kw = dict(dtype=dtype, param_dtype=param_dtype, rngs=rngs)
+        self.conv1 = Conv(in_features, out_features, 3, stride=stride, use_bias=False, **kw)
+        self.bn1 = BatchNorm(out_features, **kw)
+        self.conv2 = Conv(out_features, out_features, 3, use_bias=False, **kw)
+        self.bn2 = BatchNorm(out_features, **kw)
+        if stride != 1 or in_features != out_features:
+            self.downsample = ConvBN(in_features, out_features, 1, stride=stride, relu=False, **kw)
+        else:
+            self.downsample = None
+        self.final_relu = final_relu
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        y = jax.nn.relu(self.bn1(self.conv1(x)))
+        y = self.bn2(self.conv2(y))
+        shortcut = x if self.downsample is None else self.downsample(x)
+        y = y + shortcut
+        return jax.nn.relu(y) if self.final_relu else y
+
+
+class ResLayer(nnx.Module):
+    """``blocks`` BasicBlocks; the first one carries the stride and the width change."""
+
+    def __init__(self, in_features: int, out_features: int, *, stride: int, blocks: int = 2, dtype=None, param_dtype=jnp.float32, rngs: nnx.Rngs):
+        kw = dict(dtype=dtype, param_dtype=param_dtype, rngs=rngs)
+        self.blocks = nnx.List(
+            [BasicBlock(in_features if i == 0 else out_features, out_features, stride=stride if i == 0 else 1, **kw) for i in range(blocks)]
+        )
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for block in self.blocks:
+            x = block(x)
+        return x
