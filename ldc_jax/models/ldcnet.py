@@ -24,7 +24,7 @@ Variant = Literal["official", "paper"]
 Enhancer = Literal["sci_ricd", "sci", "none"]
 Fusion = Literal["iaicd", "iaicd_paper", "guide", "add"]
 
-_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16, "float16": jnp.float16}
+_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16, "float16": jnp.float16, "float64": jnp.float64}
 
 
 @dataclasses.dataclass(frozen=True)
