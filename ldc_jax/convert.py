@@ -323,6 +323,8 @@ def main(argv: list[str] | None = None) -> None:
         import dataclasses
 
         meta["model_config"] = dataclasses.asdict(model.config)
+    else:
+        meta.update(channels=int(model.enhance.in_conv.kernel.shape[-1]), layers=model.enhance.layers)
     checkpoint.save_model(args.output, model, metadata=meta)
     n = sum(int(x.size) for x in jax.tree.leaves(nnx.state(model, nnx.Param)))
     print(f"wrote {args.output}: {args.model}, {n:,} parameters, from {args.input}")

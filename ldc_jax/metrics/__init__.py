@@ -1,0 +1,1 @@
+"""Image and depth metrics (NumPy, float64)."""

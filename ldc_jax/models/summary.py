@@ -1,0 +1,106 @@
+"""Per-module parameter table of LDCNet, built abstractly (no real initialisation).
+
+Usage::
+
+    python -m ldc_jax.models.summary [--preset official] [--bc 16] [--set key=value ...]
+
+prints the top-level modules and one level below them with their parameter
+counts and shares of the total. ``param_table(model)`` returns the rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+import jax
+from flax import nnx
+
+from ldc_jax.models.ldcnet import PRESETS, LDCNet, count_params, preset
+
+TOTAL = "total"
+
+
+def _n_params(node: Any) -> int:
+    if isinstance(node, nnx.Variable):
+        return int(node.get_value().size) if isinstance(node, nnx.Param) else 0
+    return sum(int(x.size) for x in jax.tree.leaves(nnx.state(node, nnx.Param)))
+
+
+def _children(node: Any) -> Iterator[tuple[str, Any]]:
+    """Direct sub-modules and variables (``nnx.iter_children`` order: by name / index)."""
+    for key, child in nnx.iter_children(node):
+        yield str(key), child
+
+
+def param_table(model: nnx.Module) -> list[tuple[str, int]]:
+    """Rows ``(name, parameters)``: every top-level child, then its sub-modules
+    (``"parent.child"``), and a last row ``("total", count_params(model))``.
+
+    Parameters held directly by a top-level module (a conv's kernel) are not
+    listed on their own. A module shared by two parents is counted in both
+    rows, once in the total.
+    """
+    rows: list[tuple[str, int]] = []
+    for name, child in _children(model):
+        n = _n_params(child)
+        if isinstance(child, nnx.Variable):
+            if n:
+                rows.append((name, n))
+            continue
+        rows.append((name, n))
+        for sub_name, sub in _children(child):
+            if isinstance(sub, nnx.Module):
+                rows.append((f"{name}.{sub_name}", _n_params(sub)))
+    rows.append((TOTAL, count_params(model)))
+    return rows
+
+
+def format_table(rows: Sequence[tuple[str, int]]) -> str:
+    """A markdown table of ``param_table`` rows with percentages of the total."""
+    total = dict(rows).get(TOTAL) or sum(n for name, n in rows if "." not in name)
+    width = max(len(r[0]) + 2 for r in rows)
+    lines = [f"| {'module':<{width}} | {'params':>12} | {'share':>7} |", f"|{'-' * (width + 2)}|{'-' * 13}:|{'-' * 8}:|"]
+    for name, n in rows:
+        label = f"  {name}" if "." in name else name
+        if name == TOTAL:
+            label = f"**{name}**"
+        share = 100.0 * n / total if total else 0.0
+        lines.append(f"| {label:<{width}} | {n:>12,} | {share:>6.2f}% |")
+    return "\n".join(lines)
+
+
+def abstract_model(config: Any) -> LDCNet:
+    """The model with abstract arrays (``nnx.eval_shape``): shapes only, instant."""
+    return nnx.eval_shape(lambda: LDCNet(config, rngs=nnx.Rngs(0)))
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return text
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="official", choices=sorted(PRESETS))
+    parser.add_argument("--bc", type=int, default=16)
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="any other config field")
+    args = parser.parse_args(argv)
+    overrides = {"bc": args.bc}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--set expects KEY=VALUE, got {item!r}")
+        overrides[key] = _parse_value(value)
+    config = preset(args.preset, **overrides)
+    rows = param_table(abstract_model(config))
+    print(f"LDCNet preset={args.preset} {config}")
+    print(format_table(rows))
+
+
+if __name__ == "__main__":
+    main()
