@@ -5,11 +5,17 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import jax
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("LDC_SHARED", ROOT.parent / "shared"))
 FIXTURES = SHARED / "fixtures"
+
+# scripts/test.sh sets these through the environment; plain `pytest` gets the same cache.
+if not jax.config.jax_compilation_cache_dir:
+    jax.config.update("jax_compilation_cache_dir", str(ROOT / ".cache" / "jax"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 def require_fixtures(*parts: str) -> Path:

@@ -1,0 +1,466 @@
+"""LDCNet as a whole: parameter counts, shapes, size handling, scan, gradients, dtypes, config.
+
+Speed: building a model eagerly spends ~0.4 s compiling ``truncated_normal``
+for every distinct kernel shape (~30 s per model on 2 CPU cores), so real
+models here are built by ``build``, which swaps the two kernel initialisers
+for NumPy draws of the same distributions (deterministic in the rng key).
+Shapes come from ``nnx.eval_shape`` (no initialisation, no compilation), and
+the jitted forward and gradient functions are shared at module level.
+"""
+
+from __future__ import annotations
+
+import math
+from unittest import mock
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import nnx
+
+from ldc_jax.losses import ldcnet_loss
+from ldc_jax.models import layers
+from ldc_jax.models.fusion import IAICDFusion, IlluminationGates, PositionAttention
+from ldc_jax.models.ldcnet import PRESETS, LDCNet, LDCNetConfig, count_params, preset
+from ldc_jax.models.summary import TOTAL, abstract_model, format_table, param_table
+
+OFFICIAL_PARAMS_BC16 = 22_917_190
+# RICD: conv5x5 1->1 (26) + conv3x3 1->1 (10) + two PReLU slopes + final conv3x3 2->1 (19).
+RICD_5_3_PARAMS = 57
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _numpy_rng(key: jax.Array) -> np.random.Generator:
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
+    return np.random.default_rng(np.asarray(key).ravel().tolist())
+
+
+def _np_released_conv_init(key, shape, dtype=jnp.float32):
+    """Same law as ``layers.released_conv_init`` (truncated normal at +-2 std), drawn by NumPy."""
+    kh, kw, cin, _ = shape
+    rng = _numpy_rng(key)
+    z = rng.standard_normal(shape)
+    bad = np.abs(z) > 2.0
+    while bad.any():
+        z[bad] = rng.standard_normal(int(bad.sum()))
+        bad = np.abs(z) > 2.0
+    return jnp.asarray(z * math.sqrt(1.3 * 2.0 / (kh * kw * cin)), dtype)
+
+
+def _np_torch_default_init(key, shape, dtype=jnp.float32):
+    """Same law as ``layers.torch_default_init``, drawn by NumPy."""
+    kh, kw, _, cout = shape
+    bound = 1.0 / math.sqrt(kh * kw * cout)
+    return jnp.asarray(_numpy_rng(key).uniform(-bound, bound, shape), dtype)
+
+
+def build(config: LDCNetConfig, seed: int = 0) -> LDCNet:
+    """A real model in well under a second (see the module docstring)."""
+    with (
+        mock.patch.object(layers, "released_conv_init", _np_released_conv_init),
+        mock.patch.object(layers, "torch_default_init", _np_torch_default_init),
+    ):
+        return LDCNet(config, rngs=nnx.Rngs(seed))
+
+
+def make_inputs(n: int, h: int, w: int, seed: int = 0):
+    """rgb, gray (its luma), sparse (~10 % of pixels, 1-5 m) and gt (~40 %, 1-5 m)."""
+    r = np.random.default_rng(seed)
+    rgb = r.uniform(0.0, 1.0, (n, h, w, 3)).astype(np.float32)
+    gray = (rgb @ np.array([0.299, 0.587, 0.114], np.float32))[..., None]
+    sparse = (r.uniform(1.0, 5.0, (n, h, w, 1)) * (r.uniform(size=(n, h, w, 1)) < 0.1)).astype(np.float32)
+    gt = (r.uniform(1.0, 5.0, (n, h, w, 1)) * (r.uniform(size=(n, h, w, 1)) < 0.4)).astype(np.float32)
+    return tuple(jnp.asarray(a) for a in (rgb, gray, sparse, gt))
+
+
+def abstract_outputs(config: LDCNetConfig, n: int, h: int, w: int, *, train: bool = False):
+    """Output shapes and dtypes of a forward pass, without initialising or compiling."""
+
+    def run():
+        model = LDCNet(config, rngs=nnx.Rngs(0))
+        model.train() if train else model.eval()
+        return model(jnp.zeros((n, h, w, 3)), jnp.zeros((n, h, w, 1)), jnp.zeros((n, h, w, 1)))
+
+    return nnx.eval_shape(run)
+
+
+def check_output_shapes(out, config: LDCNetConfig, n: int, h: int, w: int) -> None:
+    assert set(out) == {"depth", "illumination", "enhanced", "stage_inputs", "stage_illuminations"}
+    assert out["depth"].shape == (n, h, w, 1) and out["depth"].dtype == jnp.float32
+    assert out["illumination"].shape == (n, h, w, 1)
+    assert out["enhanced"].shape == (n, h, w, 3)
+    stages = 0 if config.enhancer == "none" else config.stages
+    for key in ("stage_inputs", "stage_illuminations"):
+        assert isinstance(out[key], list) and len(out[key]) == stages, key
+        for a in out[key]:
+            assert a.shape == (n, h, w, 1), key
+
+
+@nnx.jit
+def forward(model, rgb, gray, sparse):
+    return model(rgb, gray, sparse)
+
+
+@nnx.jit
+def loss_and_grads(model, rgb, gray, sparse, gt):
+    def loss_fn(model):
+        return ldcnet_loss(model(rgb, gray, sparse), gt)["total"]
+
+    return nnx.value_and_grad(loss_fn)(model)
+
+
+def flat(tree) -> dict[tuple[str, ...], np.ndarray]:
+    """A state or pure dict as {path of str: array}."""
+    if isinstance(tree, nnx.State):
+        tree = nnx.to_pure_dict(tree)
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {tuple(str(getattr(k, "key", getattr(k, "idx", k))) for k in path): np.asarray(v) for path, v in leaves}
+
+
+def _p(path) -> tuple[str, ...]:
+    return tuple(str(k) for k in path)
+
+
+# --------------------------------------------------------------------------- parameter counts
+
+
+def test_official_param_count_bc16():
+    assert count_params(abstract_model(preset("official"))) == OFFICIAL_PARAMS_BC16
+    assert count_params(abstract_model(LDCNetConfig())) == OFFICIAL_PARAMS_BC16
+
+
+def test_preset_param_counts_bc16_relations():
+    counts = {name: count_params(abstract_model(preset(name))) for name in PRESETS}
+    # The paper's IAICD differs from the released one only in how gates are used.
+    assert counts["paper"] == counts["ldcnet_iv"] == OFFICIAL_PARAMS_BC16
+    assert counts["ldcnet_iii"] == OFFICIAL_PARAMS_BC16 - RICD_5_3_PARAMS
+    assert counts["ricd_5_3"] == counts["ldcnet_ii"] == counts["ldcnet_i"] + RICD_5_3_PARAMS
+    # Only the RICD convs change with the kernel sizes: k1^2 + k2^2 (one channel) + the two biases.
+    for name, (k1, k2) in (("ricd_3_1", (3, 1)), ("ricd_7_5", (7, 5)), ("ricd_7_3", (7, 3))):
+        assert counts[name] - counts["ricd_5_3"] == (k1 * k1 + k2 * k2) - (25 + 9), name
+
+
+def test_param_table_total_matches_count_params():
+    model = abstract_model(preset("official"))
+    rows = param_table(model)
+    names = [name for name, _ in rows]
+    assert rows[-1] == (TOTAL, count_params(model)) == (TOTAL, OFFICIAL_PARAMS_BC16)
+    assert len(set(names)) == len(names)
+    top = {name: n for name, n in rows[:-1] if "." not in name}
+    assert set(top) == {
+        "conv_img", "conv_lidar", "dec1", "depth_decoder", "depth_encoder", "enhancer",
+        "fusions", "img_decoder", "img_encoder", "out_conv", "refine",
+    }
+    assert sum(top.values()) == OFFICIAL_PARAMS_BC16
+    # One level down: the four fusions, five encoder stages, the two enhancer networks.
+    assert {n for n in names if n.startswith("fusions.")} == {f"fusions.{i}" for i in range(4)}
+    assert sum(n for name, n in rows if name.startswith("fusions.")) == top["fusions"]
+    assert sum(n for name, n in rows if name.startswith("img_encoder.")) == top["img_encoder"]
+    assert {n for n in names if n.startswith("enhancer.")} == {"enhancer.enhance", "enhancer.calibrate"}
+    text = format_table(rows)
+    assert "22,917,190" in text and "100.00%" in text
+
+
+def test_param_table_without_enhancer():
+    model = abstract_model(preset("official", bc=2, enhancer="none", fusion="add"))
+    rows = dict(param_table(model))
+    assert "enhancer" not in rows and not any(k.startswith("fusions") and rows[k] for k in rows)
+    assert rows[TOTAL] == count_params(model)
+
+
+# --------------------------------------------------------------------------- shapes
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_preset_output_shapes(name):
+    config = preset(name, bc=2)
+    check_output_shapes(abstract_outputs(config, 2, 32, 48), config, 2, 32, 48)
+
+
+@pytest.mark.parametrize(
+    "overrides,size",
+    [
+        (dict(), (64, 32)),
+        (dict(), (16, 16)),
+        (dict(variant="paper"), (64, 32)),
+        (dict(fusion="guide"), (64, 32)),
+        (dict(enhancer="none", fusion="add"), (32, 48)),
+        (dict(enhancer="sci", attention=False), (32, 48)),
+        (dict(stages=1, use_scan=True), (32, 48)),
+    ],
+)
+def test_output_shapes_other_sizes_and_configs(overrides, size):
+    config = preset("official", bc=2, **overrides)
+    check_output_shapes(abstract_outputs(config, 1, *size, train=True), config, 1, *size)
+
+
+@pytest.fixture(scope="module")
+def inputs_32x48():
+    return make_inputs(2, 32, 48, seed=1)
+
+
+@pytest.mark.parametrize("name", ["official", "ldcnet_i"])
+def test_real_forward_is_finite(name, inputs_32x48):
+    config = preset(name, bc=2)
+    model = build(config)
+    model.eval()
+    rgb, gray, sparse, _ = inputs_32x48
+    out = forward(model, rgb, gray, sparse)
+    check_output_shapes(out, config, 2, 32, 48)
+    for leaf in jax.tree.leaves(out):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+    illu = np.asarray(out["illumination"])
+    assert np.all(illu > 0) and np.all(illu <= 1)
+    enhanced = np.asarray(out["enhanced"])
+    assert enhanced.min() >= 0 and enhanced.max() <= 1
+    np.testing.assert_allclose(illu, np.asarray(out["stage_illuminations"][0]))
+    np.testing.assert_allclose(np.asarray(out["stage_inputs"][0]), np.asarray(gray))
+
+
+# --------------------------------------------------------------------------- size handling
+
+
+def test_size_not_divisible_raises():
+    model = abstract_model(preset("official", bc=2))
+    x = jnp.zeros((1, 40, 40, 3))
+    g = jnp.zeros((1, 40, 40, 1))
+    with pytest.raises(ValueError, match=r"divisible by 16.*40x40"):
+        model(x, g, g)
+
+
+def test_size_pad_returns_input_size():
+    config = preset("official", bc=2, size_policy="pad")
+    check_output_shapes(abstract_outputs(config, 2, 40, 40), config, 2, 40, 40)
+    check_output_shapes(abstract_outputs(config, 1, 40, 72), config, 1, 40, 72)
+
+
+def test_size_pad_equals_padding_by_hand():
+    """'pad': edge-pad the images, zero-pad the sparse depth to 48x48, run, crop."""
+    padded = build(preset("official", bc=2, size_policy="pad"))
+    exact = build(preset("official", bc=2))
+    nnx.update(exact, nnx.state(padded))
+    padded.eval()
+    exact.eval()
+    rgb, gray, sparse, _ = make_inputs(1, 40, 40, seed=2)
+    out = forward(padded, rgb, gray, sparse)
+    assert out["depth"].shape == (1, 40, 40, 1)
+    edge = lambda a: jnp.pad(a, ((0, 0), (0, 8), (0, 8), (0, 0)), mode="edge")
+    zero = lambda a: jnp.pad(a, ((0, 0), (0, 8), (0, 8), (0, 0)))
+    ref = forward(exact, edge(rgb), edge(gray), zero(sparse))
+    for key in ("depth", "illumination", "enhanced"):
+        np.testing.assert_allclose(np.asarray(out[key]), np.asarray(ref[key])[:, :40, :40], rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["official", "ldcnet_i", "ldcnet_iv"])
+def test_first_stride_2_output_is_full_size(name):
+    config = preset(name, bc=2, first_stride=2)
+    assert config.multiple == 32
+    check_output_shapes(abstract_outputs(config, 2, 64, 96, train=True), config, 2, 64, 96)
+    model = abstract_model(config)
+    x = jnp.zeros((1, 48, 48, 3))
+    g = jnp.zeros((1, 48, 48, 1))
+    with pytest.raises(ValueError, match="divisible by 32"):
+        model(x, g, g)
+
+
+def test_bad_input_shapes_raise():
+    model = abstract_model(preset("official", bc=2))
+    x = jnp.zeros((1, 32, 32, 3))
+    g = jnp.zeros((1, 32, 32, 1))
+    with pytest.raises(ValueError, match="gray must be"):
+        model(x, x, g)
+    with pytest.raises(ValueError, match="share N, H, W"):
+        model(x, g, jnp.zeros((1, 32, 16, 1)))
+
+
+# --------------------------------------------------------------------------- scan vs unrolled
+
+
+def test_scan_and_unrolled_stages_agree_in_train_mode():
+    unrolled = build(preset("official", bc=2, use_scan=False), seed=3)
+    scanned = build(preset("official", bc=2, use_scan=True), seed=3)
+    p_unrolled, p_scanned = flat(nnx.state(unrolled, nnx.Param)), flat(nnx.state(scanned, nnx.Param))
+    assert p_unrolled.keys() == p_scanned.keys()
+    for k in p_unrolled:
+        np.testing.assert_array_equal(p_unrolled[k], p_scanned[k], err_msg=str(k))
+    unrolled.train()
+    scanned.train()
+    rgb, gray, sparse, _ = make_inputs(2, 32, 32, seed=4)
+    out_u = forward(unrolled, rgb, gray, sparse)
+    out_s = forward(scanned, rgb, gray, sparse)
+    assert len(out_s["stage_inputs"]) == len(out_u["stage_inputs"]) == 3
+    for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(out_u)[0], jax.tree.leaves(out_s)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-6, err_msg=jax.tree_util.keystr(path))
+    s_unrolled, s_scanned = flat(nnx.state(unrolled, nnx.BatchStat)), flat(nnx.state(scanned, nnx.BatchStat))
+    assert s_unrolled.keys() == s_scanned.keys()
+    for k in s_unrolled:
+        np.testing.assert_allclose(s_unrolled[k], s_scanned[k], rtol=1e-6, atol=1e-6, err_msg=str(k))
+    # The statistics did move: the enhancer's BN updates once per stage (3 times).
+    mean = s_unrolled[("enhancer", "enhance", "block", "bn", "mean")]
+    assert np.all(mean != 0)
+
+
+# --------------------------------------------------------------------------- gradients
+
+
+def _grad_structure(model: LDCNet):
+    """Leaves that start with a zero gradient by design, and conv biases cancelled by a train-mode BN.
+
+    At init theta (IAICD) and gamma (position attention) are 0, so the gate
+    network (its convs and BN) only feeds ``theta * ...`` and the PAM query,
+    key and value convs only ``gamma * ...``: their gradients are exactly 0.
+    A conv bias right before a batch norm in training mode is removed by the
+    batch mean; its gradient is 0 up to rounding, at any theta or gamma.
+    """
+    zero_at_init, bn_cancelled = set(), {}
+    for path, module in nnx.iter_modules(model):
+        path = _p(path)
+        if isinstance(module, IAICDFusion):
+            assert float(module.theta[...][0]) == 0.0
+            zero_at_init.add(path + ("gates",))
+            if module.att is not None:
+                assert float(module.att.gamma[...][0]) == 0.0
+                zero_at_init.update(path + ("att", name) for name in ("query", "key", "value"))
+        if isinstance(module, layers.ConvBN) and module.conv.bias is not None:
+            bn_cancelled[path + ("conv", "bias")] = path + ("conv", "kernel")
+        if isinstance(module, IlluminationGates):
+            last = str(len(module.convs) - 1)
+            bn_cancelled[path + ("convs", last, "bias")] = path + ("convs", last, "kernel")
+    return zero_at_init, bn_cancelled
+
+
+def _under(path: tuple[str, ...], prefixes) -> bool:
+    return any(path[: len(p)] == p for p in prefixes)
+
+
+def _set_theta_gamma(model: LDCNet, value: float) -> None:
+    for _, module in nnx.iter_modules(model):
+        if isinstance(module, IAICDFusion):
+            module.theta[...] = jnp.full_like(module.theta[...], value)
+        if isinstance(module, PositionAttention):
+            module.gamma[...] = jnp.full_like(module.gamma[...], value)
+
+
+@pytest.fixture(scope="module", params=["official", "paper"])
+def grad_results(request):
+    model = build(preset(request.param, bc=4), seed=5)
+    model.train()
+    zero_at_init, bn_cancelled = _grad_structure(model)
+    rgb, gray, sparse, gt = make_inputs(2, 64, 64, seed=6)
+    loss0, g0 = loss_and_grads(model, rgb, gray, sparse, gt)
+    _set_theta_gamma(model, 0.5)
+    loss1, g1 = loss_and_grads(model, rgb, gray, sparse, gt)
+    return dict(
+        variant=request.param,
+        init=(float(loss0), flat(g0)),
+        half=(float(loss1), flat(g1)),
+        params=flat(nnx.state(model, nnx.Param)),
+        zero_at_init=zero_at_init,
+        bn_cancelled=bn_cancelled,
+    )
+
+
+def test_gradients_are_finite(grad_results):
+    for key in ("init", "half"):
+        loss, grads = grad_results[key]
+        assert np.isfinite(loss) and loss > 0
+        assert grads.keys() == grad_results["params"].keys()
+        for path, g in grads.items():
+            assert g.shape == grad_results["params"][path].shape
+            assert np.all(np.isfinite(g)), (key, path)
+
+
+def _check_bn_cancelled(grads, bn_cancelled):
+    for bias, kernel in bn_cancelled.items():
+        assert np.max(np.abs(grads[bias])) <= 1e-4 * np.max(np.abs(grads[kernel])) + 1e-9, bias
+
+
+def test_zero_gradients_at_init_are_exactly_the_gated_ones(grad_results):
+    _, grads = grad_results["init"]
+    zero = {p for p, g in grads.items() if not np.any(g)}
+    expected = {p for p in grads if _under(p, grad_results["zero_at_init"])}
+    # 4 levels x (gates' convs + BN, PAM query/key/value kernels and biases).
+    assert len(expected) == 4 * 6 + sum(2 * len(c) + 2 for c in ([0], [0], [0, 1], [0, 1, 2]))
+    assert zero == expected
+    # theta and gamma themselves do get a gradient.
+    for prefix in grad_results["zero_at_init"]:
+        owner = prefix[:-1] if prefix[-1] == "gates" else prefix[:-1]
+        key = owner + (("theta",) if prefix[-1] == "gates" else ("gamma",))
+        assert np.any(grads[key]), key
+    _check_bn_cancelled(grads, {b: k for b, k in grad_results["bn_cancelled"].items() if b not in expected})
+
+
+def test_all_gradients_nonzero_with_theta_gamma_half(grad_results):
+    _, grads = grad_results["half"]
+    cancelled = grad_results["bn_cancelled"]
+    zero = sorted(p for p, g in grads.items() if not np.any(g) and p not in cancelled)
+    assert zero == []
+    _check_bn_cancelled(grads, cancelled)
+    # Opening theta and gamma opens the gate network and the attention projections.
+    for prefix in grad_results["zero_at_init"]:
+        leaves = [p for p in grads if _under(p, [prefix]) and p not in cancelled]
+        assert leaves and all(np.any(grads[p]) for p in leaves), prefix
+
+
+# --------------------------------------------------------------------------- dtypes
+
+
+def test_bfloat16_forward_returns_float32_depth():
+    model16 = build(preset("official", bc=2, dtype="bfloat16"), seed=7)
+    model32 = build(preset("official", bc=2), seed=7)
+    model16.eval()
+    model32.eval()
+    rgb, gray, sparse, _ = make_inputs(1, 32, 32, seed=8)
+    out16 = forward(model16, rgb, gray, sparse)
+    out32 = forward(model32, rgb, gray, sparse)
+    depth16, depth32 = np.asarray(out16["depth"]), np.asarray(out32["depth"])
+    assert out16["depth"].dtype == jnp.float32 and depth16.shape == (1, 32, 32, 1)
+    assert np.all(np.isfinite(depth16))
+    # Params stay float32; the result follows the float32 network to bf16 precision.
+    assert all(v.dtype == jnp.float32 for v in jax.tree.leaves(nnx.state(model16, nnx.Param)))
+    rel = np.linalg.norm(depth16 - depth32) / np.linalg.norm(depth32)
+    assert rel < 0.05, rel
+
+
+# --------------------------------------------------------------------------- config errors
+
+
+def test_from_mapping_rejects_unknown_fields():
+    with pytest.raises(ValueError, match=r"unknown LDCNet config fields \['bogus'\]"):
+        LDCNetConfig.from_mapping({"bc": 4, "bogus": 1})
+    config = LDCNetConfig.from_mapping({"bc": 4, "variant": "paper", "ricd_kernels": [7, 3]})
+    assert config == LDCNetConfig(bc=4, variant="paper", ricd_kernels=(7, 3))
+    assert config.resolved_fusion == "iaicd_paper"
+    with pytest.raises(ValueError, match="unknown LDCNet config fields"):
+        abstract_model({"bc": 2, "widht": 3})
+
+
+@pytest.mark.parametrize(
+    "overrides,match",
+    [
+        (dict(variant="released"), "variant"),
+        (dict(enhancer="retinex"), "enhancer"),
+        (dict(fusion="concat"), "fusion"),
+        (dict(first_stride=4), "first_stride"),
+        (dict(size_policy="crop"), "size_policy"),
+        (dict(dtype="int8"), "dtype"),
+    ],
+)
+def test_bad_config_values_raise(overrides, match):
+    with pytest.raises(ValueError, match=match):
+        LDCNetConfig(**overrides)
+
+
+def test_unknown_preset_raises():
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset("ldcnet_v")
+
+
+@pytest.mark.parametrize("kernels", [(3, 5), (3, 3), (4, 2), (5, 0)])
+def test_bad_ricd_kernels_raise(kernels):
+    with pytest.raises(ValueError, match="RICD kernels"):
+        abstract_model(preset("official", bc=2, ricd_kernels=kernels))
