@@ -1,0 +1,1 @@
+"""Datasets: synthetic night scenes, readers of published layouts, grain pipelines."""
