@@ -21,7 +21,9 @@ _YCBCR = jnp.array([[0.257, -0.148, 0.439], [0.564, -0.291, -0.368], [0.098, 0.4
 _YCBCR_BIAS = jnp.array([16.0, 128.0, 128.0]) / 255.0
 
 
-def depth_l2(pred: jax.Array, gt: jax.Array, *, reduction: Reduction = "valid") -> jax.Array:
+def depth_l2(
+    pred: jax.Array, gt: jax.Array, *, reduction: Reduction = "valid", axis_name: str | None = None
+) -> jax.Array:
     """Squared depth error over pixels with ``gt > 1e-3``.
 
     Args:
@@ -29,14 +31,22 @@ def depth_l2(pred: jax.Array, gt: jax.Array, *, reduction: Reduction = "valid") 
       reduction: ``"valid"`` (paper Eq. 9): mean over valid pixels (0 if there
         are none); ``"all"`` (released ``MSE``): the masked squared error
         averaged over all pixels, valid or not.
+      axis_name: inside ``shard_map``/``pmap``, the device axis: the result is
+        then that of the global batch (sums and counts reduced across devices).
     """
     mask = (gt > VALID_DEPTH).astype(pred.dtype)
     err = jnp.square((gt - pred) * mask)
     if reduction == "all":
-        return jnp.mean(err)
+        total, count = jnp.sum(err), jnp.asarray(err.size, err.dtype)
+    elif reduction == "valid":
+        total, count = jnp.sum(err), jnp.sum(mask)
+    else:
+        raise ValueError(f"reduction must be 'valid' or 'all', got {reduction!r}")
+    if axis_name is not None:
+        total, count = jax.lax.psum((total, count), axis_name)
     if reduction == "valid":
-        return jnp.sum(err) / jnp.maximum(jnp.sum(mask), 1.0)
-    raise ValueError(f"reduction must be 'valid' or 'all', got {reduction!r}")
+        return total / jnp.maximum(count, 1.0)
+    return total / count
 
 
 def ycbcr(x: jax.Array, *, mode: YCbCrMode = "true") -> jax.Array:
@@ -151,6 +161,7 @@ def ldcnet_loss(
     alpha: float = 0.15,
     beta: float = 0.3,
     ycbcr_mode: YCbCrMode = "true",
+    axis_name: str | None = None,
 ) -> dict[str, jax.Array]:
     """Paper Eq. 10: ``L = L2 + alpha * L_f + beta * L_s`` with L_f, L_s summed over stages.
 
@@ -160,13 +171,16 @@ def ldcnet_loss(
     Args:
       outputs: the model's dict (``depth``, ``stage_inputs``, ``stage_illuminations``).
       gt: (N, H, W, 1) ground-truth depth, metres.
+      axis_name: the device axis inside ``shard_map``/``pmap``: every term is
+        then the global batch's (the SCI terms are means over equal shards).
 
     Returns:
       ``total``, ``depth_l2``, ``sci_fidelity``, ``sci_smoothness`` and
       ``sci_sum`` (= sum_s (alpha/beta L_f + L_s), the released ``loss2``).
     """
-    l2 = depth_l2(outputs["depth"], gt, reduction=reduction)
-    terms = {"depth_l2": l2, "sci_fidelity": jnp.zeros(()), "sci_smoothness": jnp.zeros(())}
+    l2 = depth_l2(outputs["depth"], gt, reduction=reduction, axis_name=axis_name)
+    zero = jnp.zeros((), jnp.float32)
+    terms = {"depth_l2": l2, "sci_fidelity": zero, "sci_smoothness": zero, "sci_sum": zero}
     total = l2
     if outputs.get("stage_illuminations"):
         sci = sci_loss(
@@ -175,6 +189,8 @@ def ldcnet_loss(
             fidelity_weight=alpha / beta if beta else 0.0,
             ycbcr_mode=ycbcr_mode,
         )
+        if axis_name is not None:
+            sci = jax.lax.pmean(sci, axis_name)
         terms.update(sci_fidelity=sci["fidelity"], sci_smoothness=sci["smoothness"], sci_sum=sci["total"])
         total = l2 + alpha * sci["fidelity"] + beta * sci["smoothness"]
     terms["total"] = total

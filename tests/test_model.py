@@ -181,21 +181,24 @@ def test_preset_output_shapes(name):
     check_output_shapes(abstract_outputs(config, 2, 32, 48), config, 2, 32, 48)
 
 
+# Tracing in training mode costs ~3 s more than in eval mode whatever the size:
+# every batch-stat update makes flax probe ``tracer.sharding``, whose error text
+# JAX builds by walking the whole jaxpr. Real train-mode passes run below.
 @pytest.mark.parametrize(
-    "overrides,size",
+    "overrides,size,train",
     [
-        (dict(), (64, 32)),
-        (dict(), (16, 16)),
-        (dict(variant="paper"), (64, 32)),
-        (dict(fusion="guide"), (64, 32)),
-        (dict(enhancer="none", fusion="add"), (32, 48)),
-        (dict(enhancer="sci", attention=False), (32, 48)),
-        (dict(stages=1, use_scan=True), (32, 48)),
+        (dict(), (64, 32), False),
+        (dict(), (16, 16), False),
+        (dict(variant="paper"), (64, 32), False),
+        (dict(fusion="guide"), (64, 32), False),
+        (dict(enhancer="none", fusion="add"), (32, 48), False),
+        (dict(enhancer="sci", attention=False), (32, 48), False),
+        (dict(stages=1, use_scan=True), (32, 48), True),
     ],
 )
-def test_output_shapes_other_sizes_and_configs(overrides, size):
+def test_output_shapes_other_sizes_and_configs(overrides, size, train):
     config = preset("official", bc=2, **overrides)
-    check_output_shapes(abstract_outputs(config, 1, *size, train=True), config, 1, *size)
+    check_output_shapes(abstract_outputs(config, 1, *size, train=train), config, 1, *size)
 
 
 @pytest.fixture(scope="module")
@@ -203,11 +206,15 @@ def inputs_32x48():
     return make_inputs(2, 32, 48, seed=1)
 
 
-@pytest.mark.parametrize("name", ["official", "ldcnet_i"])
-def test_real_forward_is_finite(name, inputs_32x48):
+# GuideNet's fusion is cubic in the features (per-pixel kernels and a channel mix
+# both computed from them); with fresh running statistics (BN = identity in eval
+# mode) it overflows float32 by level 4 at init, as the PyTorch model would, so
+# it is checked in training mode.
+@pytest.mark.parametrize("name,mode", [("official", "eval"), ("ldcnet_i", "train")])
+def test_real_forward_is_finite(name, mode, inputs_32x48):
     config = preset(name, bc=2)
     model = build(config)
-    model.eval()
+    model.train() if mode == "train" else model.eval()
     rgb, gray, sparse, _ = inputs_32x48
     out = forward(model, rgb, gray, sparse)
     check_output_shapes(out, config, 2, 32, 48)
@@ -259,7 +266,7 @@ def test_size_pad_equals_padding_by_hand():
 def test_first_stride_2_output_is_full_size(name):
     config = preset(name, bc=2, first_stride=2)
     assert config.multiple == 32
-    check_output_shapes(abstract_outputs(config, 2, 64, 96, train=True), config, 2, 64, 96)
+    check_output_shapes(abstract_outputs(config, 2, 64, 96, train=name == "ldcnet_iv"), config, 2, 64, 96)
     model = abstract_model(config)
     x = jnp.zeros((1, 48, 48, 3))
     g = jnp.zeros((1, 48, 48, 1))
@@ -281,6 +288,12 @@ def test_bad_input_shapes_raise():
 
 
 def test_scan_and_unrolled_stages_agree_in_train_mode():
+    """The enhancer's outputs and BN statistics agree to 1e-6 (they come out bit-equal).
+
+    Downstream of the enhancer the two programs differ only in how XLA fuses
+    ``rgb / m`` (one float32 ulp in ``enhanced``), which ~40 train-mode layers
+    carry to ~1e-6 relative in the depth; in float64 the two agree exactly.
+    """
     unrolled = build(preset("official", bc=2, use_scan=False), seed=3)
     scanned = build(preset("official", bc=2, use_scan=True), seed=3)
     p_unrolled, p_scanned = flat(nnx.state(unrolled, nnx.Param)), flat(nnx.state(scanned, nnx.Param))
@@ -293,15 +306,21 @@ def test_scan_and_unrolled_stages_agree_in_train_mode():
     out_u = forward(unrolled, rgb, gray, sparse)
     out_s = forward(scanned, rgb, gray, sparse)
     assert len(out_s["stage_inputs"]) == len(out_u["stage_inputs"]) == 3
-    for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(out_u)[0], jax.tree.leaves(out_s)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-6, err_msg=jax.tree_util.keystr(path))
+    for key in ("illumination", "enhanced", "stage_inputs", "stage_illuminations"):
+        for a, b in zip(jax.tree.leaves(out_u[key]), jax.tree.leaves(out_s[key])):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-6, err_msg=key)
+    depth_u, depth_s = np.asarray(out_u["depth"]), np.asarray(out_s["depth"])
+    np.testing.assert_allclose(depth_s, depth_u, rtol=1e-5, atol=1e-6 * np.abs(depth_u).max())
     s_unrolled, s_scanned = flat(nnx.state(unrolled, nnx.BatchStat)), flat(nnx.state(scanned, nnx.BatchStat))
     assert s_unrolled.keys() == s_scanned.keys()
     for k in s_unrolled:
-        np.testing.assert_allclose(s_unrolled[k], s_scanned[k], rtol=1e-6, atol=1e-6, err_msg=str(k))
+        tol = 1e-6 if k[0] == "enhancer" else 1e-5
+        np.testing.assert_allclose(s_scanned[k], s_unrolled[k], rtol=tol, atol=1e-6, err_msg=str(k))
     # The statistics did move: the enhancer's BN updates once per stage (3 times).
-    mean = s_unrolled[("enhancer", "enhance", "block", "bn", "mean")]
-    assert np.all(mean != 0)
+    enhancer_stats = {k: v for k, v in s_unrolled.items() if k[0] == "enhancer"}
+    assert len(enhancer_stats) == 8  # 4 batch norms (1 enhance, 3 calibrate) x (mean, var)
+    for k, v in enhancer_stats.items():
+        assert np.all(v != (0.0 if k[-1] == "mean" else 1.0)), k
 
 
 # --------------------------------------------------------------------------- gradients
@@ -388,8 +407,7 @@ def test_zero_gradients_at_init_are_exactly_the_gated_ones(grad_results):
     assert zero == expected
     # theta and gamma themselves do get a gradient.
     for prefix in grad_results["zero_at_init"]:
-        owner = prefix[:-1] if prefix[-1] == "gates" else prefix[:-1]
-        key = owner + (("theta",) if prefix[-1] == "gates" else ("gamma",))
+        key = prefix[:-1] + (("theta",) if prefix[-1] == "gates" else ("gamma",))
         assert np.any(grads[key]), key
     _check_bn_cancelled(grads, {b: k for b, k in grad_results["bn_cancelled"].items() if b not in expected})
 
@@ -462,5 +480,5 @@ def test_unknown_preset_raises():
 
 @pytest.mark.parametrize("kernels", [(3, 5), (3, 3), (4, 2), (5, 0)])
 def test_bad_ricd_kernels_raise(kernels):
-    with pytest.raises(ValueError, match="RICD kernels"):
+    with pytest.raises(ValueError, match=r"(?i)ricd.kernels"):
         abstract_model(preset("official", bc=2, ricd_kernels=kernels))

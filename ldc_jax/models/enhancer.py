@@ -12,14 +12,17 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from ldc_jax.models.layers import BatchNorm, Conv, ConvBN, PReLU
+from ldc_jax.models.layers import BatchNorm, Conv, ConvBN, PReLU, _host_rng
 
 IlluOut = Literal["sigmoid", "clamp"]
 
 
 def _bn_scale_init(key, shape, dtype):
     """SCI's BN init: weight ~ N(1, 0.02)."""
-    return (1.0 + 0.02 * jax.random.normal(key, shape, jnp.float32)).astype(dtype)
+    rng = _host_rng(key)
+    if rng is None:
+        return (1.0 + 0.02 * jax.random.normal(key, shape, jnp.float32)).astype(dtype)
+    return jnp.asarray(1.0 + 0.02 * rng.standard_normal(shape), dtype)
 
 
 class RICD(nnx.Module):

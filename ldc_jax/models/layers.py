@@ -16,6 +16,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import nnx
 
 from ldc_jax import ops
@@ -23,11 +24,35 @@ from ldc_jax import ops
 Dtype = Any
 
 
+def _host_rng(key: jax.Array) -> np.random.Generator | None:
+    """A NumPy generator seeded by a concrete JAX key; None while tracing (abstract keys)."""
+    if isinstance(key, jax.core.Tracer):
+        return None
+    try:
+        data = np.asarray(jax.random.key_data(key)).ravel()
+    except Exception:  # abstract (eval_shape) keys
+        return None
+    return np.random.default_rng(data.astype(np.uint64))
+
+
+# Eager model construction would compile jax.random's samplers once per kernel
+# shape (~0.4 s each on a CPU, ~30 s for one network): with a concrete key the
+# same distributions are drawn on the host instead, deterministically from the key.
+
+
 def released_conv_init(key: jax.Array, shape: tuple[int, ...], dtype: Dtype = jnp.float32) -> jax.Array:
     """Truncated normal at +-2 std, std = sqrt(1.3 * 2 / (kh * kw * C_in)) for HWIO shapes."""
     kh, kw, cin, _ = shape
     std = math.sqrt(1.3 * 2.0 / (kh * kw * cin))
-    return (jax.random.truncated_normal(key, -2.0, 2.0, shape, jnp.float32) * std).astype(dtype)
+    rng = _host_rng(key)
+    if rng is None:
+        return (jax.random.truncated_normal(key, -2.0, 2.0, shape, jnp.float32) * std).astype(dtype)
+    x = rng.standard_normal(shape)
+    bad = np.abs(x) > 2.0
+    while bad.any():  # rejection sampling: redraw values outside +-2
+        x[bad] = rng.standard_normal(int(bad.sum()))
+        bad = np.abs(x) > 2.0
+    return jnp.asarray((x * std).astype(np.float32), dtype)
 
 
 def torch_default_init(key: jax.Array, shape: tuple[int, ...], dtype: Dtype = jnp.float32) -> jax.Array:
@@ -38,7 +63,10 @@ def torch_default_init(key: jax.Array, shape: tuple[int, ...], dtype: Dtype = jn
     """
     kh, kw, _, cout = shape
     bound = 1.0 / math.sqrt(kh * kw * cout)
-    return jax.random.uniform(key, shape, jnp.float32, -bound, bound).astype(dtype)
+    rng = _host_rng(key)
+    if rng is None:
+        return jax.random.uniform(key, shape, jnp.float32, -bound, bound).astype(dtype)
+    return jnp.asarray(rng.uniform(-bound, bound, shape).astype(np.float32), dtype)
 
 
 class Conv(nnx.Module):

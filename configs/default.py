@@ -1,0 +1,81 @@
+"""Every hyperparameter of a training run, grouped; experiments import and change it.
+
+    python train.py --config configs/default.py --workdir runs/x --config.train.batch_size=4
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+
+def get_config() -> ml_collections.ConfigDict:
+    c = ml_collections.ConfigDict()
+    c.seed = 0
+
+    c.data = ml_collections.ConfigDict()
+    c.data.name = "synthetic"  # synthetic | kitti | carla | robotcar | list
+    c.data.root = ""
+    c.data.train_size = 2000  # synthetic: samples in the train split
+    c.data.test_size = 100
+    c.data.height = 320  # synthetic render size
+    c.data.width = 576
+    c.data.crop_height = 320  # training crop
+    c.data.crop_width = 576
+    c.data.flip = True
+    c.data.jitter = 0.0  # PCA colour jitter std (released: 0.1)
+    c.data.workers = 0  # grain worker processes (0: in the main process)
+    c.data.depth_scale = 256.0
+
+    c.model = ml_collections.ConfigDict()
+    c.model.variant = "official"
+    c.model.enhancer = "sci_ricd"
+    c.model.fusion = ml_collections.config_dict.placeholder(str)
+    c.model.ricd_kernels = (5, 3)
+    c.model.stages = 3
+    c.model.bc = 16
+    c.model.first_stride = 1
+    c.model.attention = True
+    c.model.guide_kernel_size = 1
+    c.model.size_policy = "error"
+    c.model.use_scan = False
+    c.model.dtype = "float32"  # bfloat16: mixed precision (float32 params)
+    c.model.param_dtype = "float32"
+
+    c.loss = ml_collections.ConfigDict()
+    c.loss.reduction = "valid"  # paper: mean over valid pixels; released: "all"
+    c.loss.alpha = 0.15
+    c.loss.beta = 0.3
+    c.loss.ycbcr_mode = "true"  # "released" reproduces the released reshape quirk
+
+    c.optim = ml_collections.ConfigDict()
+    c.optim.name = "paper"  # paper | released
+    c.optim.lr = 1e-3
+    c.optim.b1 = 0.9
+    c.optim.b2 = 0.999
+    c.optim.eps = 1e-8
+    c.optim.weight_decay = 1e-6
+    c.optim.halve_every = 5  # paper: epochs between lr halvings
+    c.optim.milestones = (5, 10, 15)  # released: MultiStepLR epochs
+    c.optim.gamma = 0.5
+    c.optim.clip_norm = 0.0
+
+    c.train = ml_collections.ConfigDict()
+    c.train.batch_size = 12  # global batch
+    c.train.epochs = 20
+    c.train.num_steps = 0  # > 0 overrides epochs
+    c.train.log_every = 10
+    c.train.eval_every = 0  # steps; 0: only at the end
+    c.train.checkpoint_every = 500
+    c.train.keep_checkpoints = 3
+    c.train.max_consecutive_skips = 5
+    c.train.init_from = ""  # an ldc_jax model checkpoint (python -m ldc_jax.convert)
+    c.train.num_devices = 0  # 0: all devices
+
+    c.eval = ml_collections.ConfigDict()
+    c.eval.batch_size = 4
+    c.eval.flip_tta = False
+    c.eval.num_panels = 4
+    c.eval.max_samples = 0  # 0: the whole split
+    c.eval.dark_threshold = 0.1
+    c.eval.bright_threshold = 0.9
+    return c

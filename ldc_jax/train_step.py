@@ -1,0 +1,150 @@
+"""The pure train step ``(state, batch, rng) -> (state, metrics)`` and the train state.
+
+The model is split once into a static ``graphdef`` and two pytrees, params and
+batch stats (``nnx.split``); the step merges them back inside the traced
+function (``nnx.merge``), so it is an ordinary pure function for ``jax.jit``
+and ``jax.shard_map``.
+
+- Global-batch form (``make_train_step(..., axis_name=None)``): jit it over a
+  mesh with the batch sharded on ``"data"`` and the state replicated; batch
+  statistics are those of the global batch.
+- Per-device form (``axis_name="data"``): run under ``jax.shard_map``; batch
+  statistics, loss sums and gradients are reduced with ``lax.pmean``/``psum``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import nnx, struct
+
+from ldc_jax import losses
+from ldc_jax.models.ldcnet import LDCNet, LDCNetConfig
+
+Batch = dict[str, jax.Array]
+
+
+@struct.dataclass
+class TrainState:
+    """Everything that changes during training, as one pytree."""
+
+    step: jax.Array
+    params: Any
+    batch_stats: Any
+    opt_state: Any
+    skipped: jax.Array  # consecutive skipped (non-finite) updates
+    skipped_total: jax.Array
+
+
+def split_model(model: nnx.Module, *, train: bool, axis_name: str | None = None):
+    """``(graphdef, params, batch_stats)`` with BN in train or eval mode and its device axis."""
+    model.set_attributes(axis_name=axis_name, raise_if_not_found=False)
+    model.train() if train else model.eval()
+    return nnx.split(model, nnx.Param, nnx.BatchStat)
+
+
+def abstract_model(cfg: LDCNetConfig) -> LDCNet:
+    return nnx.eval_shape(lambda: LDCNet(cfg, rngs=nnx.Rngs(0)))
+
+
+def init_variables(cfg: LDCNetConfig, seed: int, *, out_shardings: Any = None) -> tuple[Any, Any]:
+    """Freshly initialised ``(params, batch_stats)`` (drawn on the host from ``seed``), placed
+    with ``out_shardings`` when given."""
+    _, params, batch_stats = nnx.split(LDCNet(cfg, rngs=nnx.Rngs(seed)), nnx.Param, nnx.BatchStat)
+    if out_shardings is not None:
+        params, batch_stats = jax.device_put((params, batch_stats), out_shardings)
+    return params, batch_stats
+
+
+def create_train_state(params: Any, batch_stats: Any, tx: optax.GradientTransformation) -> TrainState:
+    zero = jnp.zeros((), jnp.int32)
+    return TrainState(
+        step=zero, params=params, batch_stats=batch_stats, opt_state=tx.init(params),
+        skipped=zero, skipped_total=zero,
+    )
+
+
+def _all_finite(tree: Any) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
+
+
+def make_train_step(
+    graphdef: nnx.GraphDef,
+    tx: optax.GradientTransformation,
+    loss_cfg: Any,
+    *,
+    schedule: optax.Schedule | None = None,
+    axis_name: str | None = None,
+) -> Callable[[TrainState, Batch, jax.Array], tuple[TrainState, dict[str, jax.Array]]]:
+    """Build ``train_step(state, batch, rng) -> (state, metrics)``.
+
+    ``batch``: ``rgb`` (N, H, W, 3), ``gray`` (N, H, W, 1), ``sparse`` and ``gt``
+    (N, H, W, 1) metres. ``loss_cfg`` holds ``reduction``, ``alpha``, ``beta``,
+    ``ycbcr_mode``. A step whose loss or gradients are not finite leaves params,
+    batch stats and optimiser state unchanged and counts itself in ``skipped``.
+    """
+
+    def train_step(state: TrainState, batch: Batch, rng: jax.Array):
+        del rng  # LDCNet has no stochastic layers; kept for the step's signature.
+
+        def loss_fn(params, batch_stats):
+            # Fresh Variable objects at this trace level, so BN may update them.
+            batch_stats = jax.tree.map(jnp.asarray, batch_stats)
+            model = nnx.merge(graphdef, params, batch_stats)
+            out = model(batch["rgb"], batch["gray"], batch["sparse"])
+            terms = losses.ldcnet_loss(
+                out, batch["gt"], reduction=loss_cfg.reduction, alpha=loss_cfg.alpha,
+                beta=loss_cfg.beta, ycbcr_mode=loss_cfg.ycbcr_mode, axis_name=axis_name,
+            )
+            return terms["total"], (terms, nnx.state(model, nnx.BatchStat))
+
+        (loss, (terms, new_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+            state.params, state.batch_stats
+        )
+        if axis_name is not None:
+            # Each device differentiated the global loss through its own shard only.
+            grads = jax.lax.psum(grads, axis_name)
+        finite = jnp.isfinite(loss) & _all_finite(grads)
+        updates, new_opt = tx.update(grads, state.opt_state, state.params)
+        new_params = optax.apply_updates(state.params, updates)
+        # lax.cond, not a per-leaf jnp.where: the select over ~300 leaves gated by one
+        # global predicate made XLA:CPU compile the step ten times slower.
+        params, batch_stats, opt_state = jax.lax.cond(
+            finite,
+            lambda: (new_params, new_stats, new_opt),
+            lambda: (state.params, state.batch_stats, state.opt_state),
+        )
+        new_state = TrainState(
+            step=state.step + 1,
+            params=params,
+            batch_stats=batch_stats,
+            opt_state=opt_state,
+            skipped=jnp.where(finite, 0, state.skipped + 1).astype(jnp.int32),
+            skipped_total=state.skipped_total + (~finite).astype(jnp.int32),
+        )
+        metrics = {
+            "loss": terms["total"],
+            **{k: v for k, v in terms.items() if k != "total"},
+            "grad_norm": optax.global_norm(grads),
+            "finite": finite.astype(jnp.float32),
+        }
+        if schedule is not None:
+            metrics["lr"] = jnp.asarray(schedule(state.step), jnp.float32)
+        return new_state, metrics
+
+    return train_step
+
+
+def make_eval_forward(graphdef: nnx.GraphDef) -> Callable[[Any, Any, Batch], dict[str, Any]]:
+    """``forward(params, batch_stats, batch) -> model outputs`` in eval mode (running statistics)."""
+
+    def forward(params, batch_stats, batch):
+        model = nnx.merge(graphdef, params, batch_stats)
+        return model(batch["rgb"], batch["gray"], batch["sparse"])
+
+    return forward

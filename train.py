@@ -1,0 +1,35 @@
+"""Train LDCNet: ``python train.py --config configs/demo.py --workdir runs/demo [--config.train.batch_size=8]``.
+
+Rerunning the same command resumes from the latest checkpoint in the workdir.
+Multi-host: pass ``--coordinator host:port --num_processes N --process_id I``
+(or set JAX's cluster environment) to call ``jax.distributed.initialize``.
+"""
+
+from __future__ import annotations
+
+from absl import app, flags
+from ml_collections import config_flags
+
+_CONFIG = config_flags.DEFINE_config_file("config", "configs/demo.py", "experiment config file", lock_config=True)
+_WORKDIR = flags.DEFINE_string("workdir", None, "where checkpoints, logs and the report go", required=True)
+_COORD = flags.DEFINE_string("coordinator", None, "host:port of process 0 for jax.distributed")
+_NPROC = flags.DEFINE_integer("num_processes", None, "number of processes for jax.distributed")
+_PID = flags.DEFINE_integer("process_id", None, "this process's index for jax.distributed")
+_DIST = flags.DEFINE_bool("distributed", False, "call jax.distributed.initialize() from the environment")
+
+
+def main(argv: list[str]) -> None:
+    del argv
+    import jax
+
+    if _COORD.value or _DIST.value:
+        jax.distributed.initialize(
+            coordinator_address=_COORD.value, num_processes=_NPROC.value, process_id=_PID.value
+        )
+    from ldc_jax.train_lib import train_and_evaluate
+
+    train_and_evaluate(_CONFIG.value, _WORKDIR.value)
+
+
+if __name__ == "__main__":
+    app.run(main)
