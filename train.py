@@ -7,7 +7,7 @@ Multi-host: pass ``--coordinator host:port --num_processes N --process_id I``
 
 from __future__ import annotations
 
-from absl import app, flags
+from absl import app, flags, logging
 from ml_collections import config_flags
 
 _CONFIG = config_flags.DEFINE_config_file("config", "configs/demo.py", "experiment config file", lock_config=True)
@@ -22,6 +22,7 @@ def main(argv: list[str]) -> None:
     del argv
     import jax
 
+    logging.set_verbosity(logging.WARNING)  # orbax logs every save at INFO
     if _COORD.value or _DIST.value:
         jax.distributed.initialize(
             coordinator_address=_COORD.value, num_processes=_NPROC.value, process_id=_PID.value

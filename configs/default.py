@@ -13,7 +13,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.seed = 0
 
     c.data = ml_collections.ConfigDict()
-    c.data.name = "synthetic"  # synthetic | kitti | carla | robotcar | list
+    c.data.name = "synthetic"  # synthetic | kitti | kitti_like | carla | robotcar | list
     c.data.root = ""
     c.data.train_size = 2000  # synthetic: samples in the train split
     c.data.test_size = 100
@@ -24,7 +24,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.data.flip = True
     c.data.jitter = 0.0  # PCA colour jitter std (released: 0.1)
     c.data.workers = 0  # grain worker processes (0: in the main process)
-    c.data.depth_scale = 256.0
+    c.data.depth_scale = 0.0  # 0: the reader's own (KITTI-style 256; CARLA as stored)
 
     c.model = ml_collections.ConfigDict()
     c.model.variant = "official"
@@ -70,6 +70,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.max_consecutive_skips = 5
     c.train.init_from = ""  # an ldc_jax model checkpoint (python -m ldc_jax.convert)
     c.train.num_devices = 0  # 0: all devices
+    c.train.debug_exit_after = 0  # tests: hard exit after saving this step
 
     c.eval = ml_collections.ConfigDict()
     c.eval.batch_size = 4

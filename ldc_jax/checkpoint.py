@@ -56,8 +56,11 @@ def restore_into(directory: str | Path, model: nnx.Module) -> nnx.Module:
     return model
 
 
-def load_model(directory: str | Path) -> nnx.Module:
-    """The model saved under ``directory`` (LDCNet or SCI's test-time network)."""
+def load_model(directory: str | Path, **config_overrides: Any) -> nnx.Module:
+    """The model saved under ``directory`` (LDCNet or SCI's test-time network).
+
+    ``config_overrides`` change non-structural LDCNet fields (e.g. ``size_policy="pad"``).
+    """
     from ldc_jax.models.enhancer import EnhanceNetwork, SCITestModel
     from ldc_jax.models.ldcnet import LDCNet, LDCNetConfig
 
@@ -66,6 +69,7 @@ def load_model(directory: str | Path) -> nnx.Module:
     if kind == "ldcnet":
         fields = dict(meta["model_config"])
         fields["ricd_kernels"] = tuple(fields.get("ricd_kernels", (5, 3)))
+        fields.update(config_overrides)
         cfg = LDCNetConfig.from_mapping(fields)
         model = nnx.eval_shape(lambda: LDCNet(cfg, rngs=nnx.Rngs(0)))
     elif kind == "sci":

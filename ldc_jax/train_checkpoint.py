@@ -32,24 +32,24 @@ def _from_named(named: dict[str, Any], like: Any) -> Any:
 
 
 class TrainCheckpointer:
-    """Save every ``every`` steps (and when asked), keep the last ``keep``."""
+    """Keep the last ``keep`` checkpoints; the caller decides when to save."""
 
-    def __init__(self, directory: str | Path, *, keep: int = 3, every: int = 1):
+    def __init__(self, directory: str | Path, *, keep: int = 3):
         self.directory = Path(directory).resolve()
         self.manager = ocp.CheckpointManager(
             self.directory,
-            options=ocp.CheckpointManagerOptions(max_to_keep=keep, save_interval_steps=every, create=True),
+            options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=True),
             item_names=("state", "data_iter"),
         )
 
     def latest_step(self) -> int | None:
         return self.manager.latest_step()
 
-    def save(self, step: int, state: Any, data_iter: grain.DatasetIterator | None, *, force: bool = False) -> bool:
+    def save(self, step: int, state: Any, data_iter: grain.DatasetIterator | None) -> bool:
         items = {"state": ocp.args.StandardSave(_named_leaves(state))}
         if data_iter is not None:
             items["data_iter"] = grain.checkpoint.CheckpointSave(data_iter)
-        return self.manager.save(step, args=ocp.args.Composite(**items), force=force)
+        return self.manager.save(step, args=ocp.args.Composite(**items), force=True)
 
     def restore(self, abstract_state: Any, data_iter: grain.DatasetIterator | None, step: int | None = None) -> tuple[int, Any]:
         """``(step, state)``; ``abstract_state`` leaves carry the target shapes, dtypes and shardings.

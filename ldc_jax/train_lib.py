@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import signal
 import sys
 import time
@@ -40,17 +41,31 @@ def model_config(config: Any) -> LDCNetConfig:
 
 
 class _Logger:
-    """``metrics.jsonl`` (one JSON object per logged step) and stdout, process 0 only."""
+    """``metrics.jsonl`` (one JSON object per logged step), TensorBoard events under
+    ``tb/`` and stdout; process 0 only."""
 
     def __init__(self, workdir: Path):
         self.active = jax.process_index() == 0
         self.path = workdir / "metrics.jsonl"
         self._file = open(self.path, "a") if self.active else None
+        self._tb = None
+        if self.active:
+            try:
+                from tensorboardX import SummaryWriter
+
+                self._tb = SummaryWriter(str(workdir / "tb"))
+            except ImportError:  # pragma: no cover - optional at run time
+                pass
 
     def write(self, record: dict) -> None:
         if self._file:
             self._file.write(json.dumps(record) + "\n")
             self._file.flush()
+        if self._tb is not None:
+            for key, value in record.items():
+                if key != "step":
+                    self._tb.add_scalar(f"train/{key}", value, record["step"])
+            self._tb.flush()
 
     def info(self, msg: str) -> None:
         if self.active:
@@ -59,6 +74,8 @@ class _Logger:
     def close(self) -> None:
         if self._file:
             self._file.close()
+        if self._tb is not None:
+            self._tb.close()
 
 
 def _progress(total: int, initial: int, active: bool):
@@ -127,7 +144,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
         train_dataset(run["train_source"], batch_size=local_bs, augment=augment, seed=config.seed),
         workers=config.data.workers,
     )
-    ckpt = TrainCheckpointer(workdir / "checkpoints", keep=config.train.keep_checkpoints, every=config.train.checkpoint_every)
+    ckpt = TrainCheckpointer(workdir / "checkpoints", keep=config.train.keep_checkpoints)
     state = initial_state(config, run)
     if ckpt.latest_step() is not None:
         start, state = ckpt.restore(state, data)
@@ -164,18 +181,22 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
                     f"{skipped} consecutive steps had a non-finite loss or gradient (last at step {done}); "
                     f"stopping with the last good checkpoint at step {ckpt.latest_step()} in {ckpt.directory}"
                 )
-            if skipped == 0:
+            if skipped == 0 and done % config.train.checkpoint_every == 0:
                 ckpt.save(done, state, data)
+                if done == config.train.get("debug_exit_after", 0):
+                    # Tests: die like a killed process, right after a complete checkpoint.
+                    ckpt.wait()
+                    os._exit(3)
             if config.train.eval_every and done % config.train.eval_every == 0 and done < run["total_steps"]:
                 last_eval = _evaluate(config, run, state, workdir / f"eval_{done}", log)
             if stop["signal"] is not None:
-                ckpt.save(done, state, data, force=True)
+                ckpt.save(done, state, data)
                 ckpt.wait()
                 log.info(f"signal {stop['signal']}: saved step {done} and stopped")
                 return {"stopped_at": done}
         final = int(jax.device_get(state.step))
         if ckpt.latest_step() != final and int(jax.device_get(state.skipped)) == 0:
-            ckpt.save(final, state, data, force=True)
+            ckpt.save(final, state, data)
         ckpt.wait()
     finally:
         signal.signal(signal.SIGTERM, previous)

@@ -106,9 +106,9 @@ def make_train_step(
         (loss, (terms, new_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             state.params, state.batch_stats
         )
-        if axis_name is not None:
-            # Each device differentiated the global loss through its own shard only.
-            grads = jax.lax.psum(grads, axis_name)
+        # Under shard_map the loss is already the global batch's (psum/pmean inside), and
+        # the parameters enter replicated: JAX's transpose of that replication sums the
+        # per-device cotangents, so ``grads`` is the global gradient on every device.
         finite = jnp.isfinite(loss) & _all_finite(grads)
         updates, new_opt = tx.update(grads, state.opt_state, state.params)
         new_params = optax.apply_updates(state.params, updates)
@@ -130,7 +130,7 @@ def make_train_step(
         metrics = {
             "loss": terms["total"],
             **{k: v for k, v in terms.items() if k != "total"},
-            "grad_norm": optax.global_norm(grads),
+            "grad_norm": optax.tree.norm(grads),
             "finite": finite.astype(jnp.float32),
         }
         if schedule is not None:

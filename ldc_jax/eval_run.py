@@ -1,0 +1,57 @@
+"""Evaluate a saved model (and the classical baseline) on a config's test split; write the report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import jax
+from flax import nnx
+
+from ldc_jax import checkpoint, eval_lib, report, sharding
+from ldc_jax import train_step as ts
+from ldc_jax.data.pipeline import eval_batches
+from ldc_jax.data.sources import make_source
+from ldc_jax.metrics.depth import DepthMetrics
+
+
+def evaluate_checkpoint(config: Any, checkpoint_dir: str | Path, out_dir: str | Path, *, baseline: bool = True,
+                        metrics_jsonl: Path | None = None) -> dict[str, dict]:
+    """Metrics of the model under ``checkpoint_dir`` (and of IP-Basic) on ``config``'s test split."""
+    out_dir = Path(out_dir)
+    model = checkpoint.load_model(checkpoint_dir)
+    mesh = sharding.make_mesh(config.train.num_devices or None)
+    graphdef, params, batch_stats = ts.split_model(model, train=False)
+    params, batch_stats = sharding.replicate(mesh, (params, batch_stats))
+    predict = eval_lib.make_predict(ts.make_eval_forward(graphdef), flip_tta=config.eval.flip_tta)
+    source = make_source(config.data, "test", seed=config.seed)
+    kw = dict(dark_threshold=config.eval.dark_threshold, bright_threshold=config.eval.bright_threshold)
+    name = f"LDCNet ({model.config.variant}, bc={model.config.bc}{', flip TTA' if config.eval.flip_tta else ''})"
+    results = {name: eval_lib.evaluate(
+        predict, params, batch_stats, source, batch_size=config.eval.batch_size, mesh=mesh,
+        out_dir=out_dir, num_panels=config.eval.num_panels, max_samples=config.eval.max_samples, **kw,
+    )}
+    if baseline:
+        try:
+            from ldc_jax.baselines import ip_basic
+        except ImportError:
+            ip_basic = None
+        if ip_basic is not None:
+            for mode in ("fast", "multiscale"):
+                acc = DepthMetrics(**kw)
+                for batch in eval_batches(source, batch_size=config.eval.batch_size):
+                    real = int(batch["mask"].sum())
+                    pred = ip_basic.predict_batch(batch["sparse"][:real], mode=mode)
+                    acc.add(pred, batch["gt"][:real], luma=batch["gray"][:real], name=batch["names"])
+                results[f"IP-Basic ({mode})"] = acc.result()
+    if jax.process_index() == 0:
+        (out_dir / "comparison.json").write_text(json.dumps(
+            {k: eval_lib._json_safe(v["per_image_mean"]) for k, v in results.items()}, indent=2))
+        notes = [
+            f"Checkpoint: `{checkpoint_dir}`. Test split: {len(source)} images of `{config.data.name}` "
+            f"({config.data.height} x {config.data.width}). Device: {jax.devices()[0].device_kind}.",
+        ]
+        report.write_report(out_dir, title="ldc_jax evaluation report", results=results, main=name,
+                            panels_dir=out_dir / "panels", metrics_jsonl=metrics_jsonl, notes=notes)
+    return results

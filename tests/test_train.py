@@ -1,0 +1,174 @@
+"""Training: smoke run, non-finite skipping, exact resume after a hard kill, devices and processes.
+
+Runs that need a different device count or a fresh process go through
+subprocesses (``tests/distributed_worker.py``, ``train.py``); the persistent
+compilation cache keeps the repeats cheap.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from configs import tiny
+from ldc_jax import checkpoint, sharding
+from ldc_jax import train_step as ts
+from ldc_jax.train_lib import TrainingStopped, build, initial_state, train_and_evaluate
+from tests.conftest import ROOT
+
+ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
+def _run(args: list[str], *, timeout: int = 600, check: bool = True) -> subprocess.CompletedProcess:
+    proc = subprocess.run([sys.executable, *args], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=timeout)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{args} exited {proc.returncode}:\n{proc.stderr[-3000:]}")
+    return proc
+
+
+def _worker(*args: str) -> dict:
+    out = _run(["-m", "tests.distributed_worker", *args]).stdout.strip().splitlines()
+    return json.loads(out[-1])
+
+
+def _losses(workdir) -> dict[int, float]:
+    rows = [json.loads(line) for line in (workdir / "metrics.jsonl").read_text().splitlines()]
+    return {r["step"]: r["loss"] for r in rows}
+
+
+def test_one_step_smoke_run(tmp_path):
+    config = tiny.get_config()
+    config.train.num_steps = 1
+    result = train_and_evaluate(config, tmp_path)
+    record = json.loads((tmp_path / "metrics.jsonl").read_text().splitlines()[0])
+    for key in ("step", "loss", "depth_l2", "sci_fidelity", "sci_smoothness", "lr", "images_per_s"):
+        assert key in record
+    assert record["step"] == 1 and np.isfinite(record["loss"])
+    assert np.isfinite(result["per_image_mean"]["rmse"])
+    metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert metrics["per_image_mean"]["count"] > 0
+    assert list((tmp_path / "eval" / "panels").glob("*.png"))
+    assert len(list((tmp_path / "eval" / "pred").glob("*.png"))) == config.data.test_size
+    assert list((tmp_path / "tb").glob("events.*"))
+    model = checkpoint.load_model(tmp_path / "model")
+    assert model.config.bc == config.model.bc
+
+
+def test_non_finite_updates_are_skipped_and_counted():
+    config = tiny.get_config()
+    run = build(config)
+    state = initial_state(config, run)
+    before = jax.device_get(state.params)
+    rng = np.random.default_rng(0)
+    bad = {
+        "rgb": rng.random((2, 32, 64, 3), np.float32), "gray": rng.random((2, 32, 64, 1), np.float32),
+        "sparse": np.zeros((2, 32, 64, 1), np.float32), "gt": np.full((2, 32, 64, 1), np.inf, np.float32),
+    }
+    for expected in (1, 2):
+        state, metrics = run["step"](state, sharding.global_batch(run["mesh"], bad), jax.random.key(0))
+        assert float(metrics["finite"]) == 0.0
+        assert int(state.skipped) == expected and int(state.skipped_total) == expected
+    after = jax.device_get(state.params)
+    for a, b in zip(jax.tree.leaves(before), jax.tree.leaves(after)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_training_stops_after_k_consecutive_skips(tmp_path, monkeypatch):
+    import ldc_jax.train_lib as train_lib
+
+    original = train_lib.make_source
+
+    class NanGroundTruth:
+        def __init__(self, source):
+            self.source = source
+
+        def __len__(self):
+            return len(self.source)
+
+        def __getitem__(self, i):
+            ex = dict(self.source[i])
+            ex["gt"] = np.full_like(ex["gt"], np.inf)
+            return ex
+
+    monkeypatch.setattr(train_lib, "make_source", lambda *a, **k: NanGroundTruth(original(*a, **k)))
+    config = tiny.get_config()
+    config.train.num_steps = 10
+    config.train.max_consecutive_skips = 2
+    with pytest.raises(TrainingStopped, match="2 consecutive steps"):
+        train_and_evaluate(config, tmp_path)
+
+
+def test_resume_after_hard_kill_is_bitwise_exact(tmp_path):
+    base = ["train.py", "--config", "configs/tiny.py", "--config.train.num_steps=4", "--config.train.checkpoint_every=1"]
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    _run([*base, "--workdir", str(straight)])
+    killed = _run([*base, "--workdir", str(resumed), "--config.train.debug_exit_after=2"], check=False)
+    assert killed.returncode == 3, killed.stderr[-2000:]
+    assert max(_losses(resumed)) == 2
+    _run([*base, "--workdir", str(resumed)])
+    a, b = _losses(straight), _losses(resumed)
+    assert sorted(b) == [1, 2, 3, 4]
+    for step in (3, 4):
+        assert a[step] == b[step], (step, a[step], b[step])
+
+
+def test_one_vs_four_devices_and_shard_map():
+    one = _worker("--devices", "1", "--mode", "jit", "--steps", "3")
+    four = _worker("--devices", "4", "--mode", "jit", "--steps", "3")
+    four_sm = _worker("--devices", "4", "--mode", "shard_map", "--steps", "3")
+    assert four["devices"] == 4
+    np.testing.assert_allclose(four["losses"], one["losses"], rtol=1e-5)
+    np.testing.assert_allclose(four_sm["losses"], four["losses"], rtol=1e-5)
+    np.testing.assert_allclose(four_sm["checksum"], four["checksum"], rtol=1e-5)
+
+
+def test_checkpoints_move_between_device_counts(tmp_path):
+    saved4 = _worker("--devices", "4", "--steps", "2", "--save", str(tmp_path / "from4"))
+    on1 = _worker("--devices", "1", "--steps", "0", "--restore", str(tmp_path / "from4"))
+    assert on1["checksum"] == saved4["checksum"]
+    saved1 = _worker("--devices", "1", "--steps", "1", "--save", str(tmp_path / "from1"))
+    on2 = _worker("--devices", "2", "--steps", "0", "--restore", str(tmp_path / "from1"))
+    assert on2["checksum"] == saved1["checksum"] and on2["devices"] == 2
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_end_with_identical_parameters():
+    port = str(_free_port())
+    cmds = [
+        [sys.executable, "-m", "tests.distributed_worker", "--process-id", str(i), "--num-processes", "2",
+         "--port", port, "--steps", "2"]
+        for i in range(2)
+    ]
+    procs = [subprocess.Popen(c, cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cmds]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-3000:]
+    results = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
+    assert [r["process"] for r in results] == [0, 1] and results[0]["devices"] == 2
+    assert results[0]["checksum"] == results[1]["checksum"]
+    assert results[0]["losses"] == results[1]["losses"]
+    one = _worker("--devices", "1", "--steps", "2")
+    np.testing.assert_allclose(results[0]["losses"], one["losses"], rtol=1e-5)
+
+
+def test_eval_state_is_pure_pytree():
+    # The step's state must round-trip through jax.tree operations (no hidden Python state).
+    config = tiny.get_config()
+    run = build(config)
+    state = initial_state(config, run)
+    leaves, treedef = jax.tree.flatten(state)
+    again = jax.tree.unflatten(treedef, [jnp.asarray(x) for x in leaves])
+    assert isinstance(again, ts.TrainState)
