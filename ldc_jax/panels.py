@@ -26,7 +26,7 @@ def _dilate_points(bgr: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return out
 
 
-def legend(width: int, vmax: float, label: str, *, cmap: int = cv2.COLORMAP_TURBO, height: int = 28) -> np.ndarray:
+def legend(width: int, vmax: float, label: str, *, cmap: int = cv2.COLORMAP_TURBO, height: int = 40) -> np.ndarray:
     """A horizontal colour bar from 0 to ``vmax`` with ticks and a label."""
     bar = cv2.applyColorMap(np.tile(np.linspace(0, 255, width).astype(np.uint8), (12, 1)), cmap)
     canvas = np.zeros((height, width, 3), np.uint8)
@@ -36,7 +36,7 @@ def legend(width: int, vmax: float, label: str, *, cmap: int = cv2.COLORMAP_TURB
         text = f"{frac * vmax:.0f}"
         tx = min(max(x - 6, 0), width - 8 * len(text))
         cv2.putText(canvas, text, (tx, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, cv2.LINE_AA)
-    cv2.putText(canvas, label, (width // 2 - 4 * len(label), 24), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (200, 200, 200), 1, cv2.LINE_AA)
+    cv2.putText(canvas, label, (width // 2 - 4 * len(label), 37), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (200, 200, 200), 1, cv2.LINE_AA)
     return canvas
 
 
@@ -91,7 +91,7 @@ def sample_panel(
     row1 = np.concatenate(top, axis=1)
     row2 = np.concatenate(bottom, axis=1)
     legends = np.concatenate(
-        [np.zeros((28, w, 3), np.uint8), legend(2 * w, vmax, "depth (m)"), legend(w, err_max, "error (m)", cmap=cv2.COLORMAP_INFERNO)],
+        [np.zeros((40, w, 3), np.uint8), legend(2 * w, vmax, "depth (m)"), legend(w, err_max, "error (m)", cmap=cv2.COLORMAP_INFERNO)],
         axis=1,
     )
     return np.concatenate([row1, row2, legends], axis=0)
