@@ -1,0 +1,88 @@
+"""eval.py pieces: flip TTA, evaluation of converted released weights, the predict entry point."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from configs import tiny
+from ldc_jax import convert, eval_lib, sharding
+from ldc_jax import train_step as ts
+from ldc_jax.data import depth_io
+from ldc_jax.eval_run import evaluate_checkpoint
+from ldc_jax.train_lib import build, initial_state, train_and_evaluate
+from tests.conftest import ROOT, require_fixtures
+
+
+def test_flip_tta_is_mean_of_prediction_and_flipped_prediction():
+    config = tiny.get_config()
+    run = build(config)
+    state = initial_state(config, run)
+    graphdef, _, _ = ts.split_model(ts.abstract_model(run["model_config"]), train=False)
+    forward = jax.jit(ts.make_eval_forward(graphdef))
+    rng = np.random.default_rng(0)
+    batch = {"rgb": jnp.asarray(rng.random((2, 32, 64, 3), np.float32)),
+             "gray": jnp.asarray(rng.random((2, 32, 64, 1), np.float32)),
+             "sparse": jnp.asarray(rng.random((2, 32, 64, 1), np.float32) * 10)}
+    tta = eval_lib.make_predict(forward, flip_tta=True)(state.params, state.batch_stats, batch)["depth"]
+    plain = forward(state.params, state.batch_stats, batch)["depth"]
+    flipped = forward(state.params, state.batch_stats, {k: v[:, :, ::-1] for k, v in batch.items()})["depth"]
+    np.testing.assert_allclose(tta, 0.5 * (plain + flipped[:, :, ::-1]), rtol=1e-5, atol=1e-5)
+    assert not np.allclose(plain, flipped[:, :, ::-1])  # the check means something
+
+
+def test_converted_released_weights_evaluate_and_initialise_training(tmp_path):
+    fixture = require_fixtures("ldcnet_official", "state_dict.npz")
+    out = tmp_path / "converted"
+    subprocess.run([sys.executable, "-m", "ldc_jax.convert", "--input", str(fixture), "--output", str(out)],
+                   check=True, cwd=ROOT, capture_output=True, timeout=300)
+    config = tiny.get_config()
+    results = evaluate_checkpoint(config, out, tmp_path / "eval")
+    assert set(results) >= {"LDCNet (official, bc=4)", "IP-Basic (fast)"}
+    assert (tmp_path / "eval" / "report.md").exists()
+    config.model.bc = 4
+    config.train.num_steps = 1
+    config.train.init_from = str(out)
+    train_and_evaluate(config, tmp_path / "finetune")
+    config.model.bc = 2
+    with pytest.raises(ValueError, match="init_from"):
+        train_and_evaluate(config, tmp_path / "mismatch")
+
+
+def test_predict_cli_on_any_image_size(tmp_path):
+    fixture = require_fixtures("ldcnet_official", "state_dict.npz")
+    ckpt = tmp_path / "ckpt"
+    subprocess.run([sys.executable, "-m", "ldc_jax.convert", "--input", str(fixture), "--output", str(ckpt)],
+                   check=True, cwd=ROOT, capture_output=True, timeout=300)
+    rng = np.random.default_rng(0)
+    depth_io.write_rgb(tmp_path / "rgb.png", rng.integers(0, 60, (37, 53, 3), dtype=np.uint8))
+    sparse = np.where(rng.random((37, 53)) < 0.05, rng.uniform(2, 40, (37, 53)), 0.0)
+    depth_io.write_depth(tmp_path / "sparse.png", sparse)
+    proc = subprocess.run([sys.executable, "-m", "ldc_jax.predict", "--checkpoint", str(ckpt), "--image", str(tmp_path / "rgb.png"),
+                           "--sparse", str(tmp_path / "sparse.png"), "--output", str(tmp_path / "dense.png")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert depth_io.read_depth(tmp_path / "dense.png").shape == (37, 53, 1)
+    bad = subprocess.run([sys.executable, "-m", "ldc_jax.predict", "--checkpoint", str(ckpt), "--image", str(tmp_path / "nope.png"),
+                          "--sparse", str(tmp_path / "sparse.png"), "--output", str(tmp_path / "x.png")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "nope.png" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_evaluation_is_deterministic(tmp_path):
+    from ldc_jax.data.sources import make_source
+
+    config = tiny.get_config()
+    run = build(config)
+    state = initial_state(config, run)
+    source = make_source(config.data, "test", seed=config.seed)
+    kw = dict(batch_size=3, mesh=run["mesh"], num_panels=0)  # 4 samples: the last batch is padded
+    first = eval_lib.evaluate(run["predict"], state.params, state.batch_stats, source, out_dir=tmp_path / "a", **kw)
+    second = eval_lib.evaluate(run["predict"], state.params, state.batch_stats, source, out_dir=tmp_path / "b", **kw)
+    assert first["per_image"] == second["per_image"] and len(first["per_image"]) == 4
+    assert (tmp_path / "a" / "metrics.json").read_text() == (tmp_path / "b" / "metrics.json").read_text()

@@ -1,0 +1,66 @@
+"""grain pipelines: augmentation consistency, exact iterator restore, padded evaluation batches."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ldc_jax.data.pipeline import TrainAugment, eval_batches, train_dataset, train_iterator
+
+
+class ColumnSource:
+    """Examples whose pixels encode their column: rgb = column, sparse = gt = column + 1."""
+
+    def __init__(self, n=10, h=8, w=12):
+        self.n, self.h, self.w = n, h, w
+
+    def __len__(self):
+        return self.n
+
+    def __getitem__(self, i):
+        col = np.tile(np.arange(self.w, dtype=np.float32), (self.h, 1))[..., None]
+        rgb = np.repeat((col * 10 + i).astype(np.uint8), 3, axis=-1)
+        return {"rgb": rgb, "sparse": col + 1, "gt": col + 1, "name": f"s{i}"}
+
+
+def test_crop_and_flip_move_all_arrays_together():
+    ds = train_dataset(ColumnSource(), batch_size=4, augment=TrainAugment(4, 6), seed=1, shard_index=0, shard_count=1)
+    flips = 0
+    for b in range(6):
+        batch = ds[b]
+        assert batch["rgb"].shape == (4, 4, 6, 3) and batch["gt"].shape == (4, 4, 6, 1)
+        for k in range(4):
+            col_from_rgb = np.round(batch["rgb"][k, ..., 0] * 255) // 10
+            np.testing.assert_array_equal(col_from_rgb + 1, batch["sparse"][k, ..., 0])
+            np.testing.assert_array_equal(batch["sparse"][k], batch["gt"][k])
+            flips += int(batch["gt"][k, 0, 0, 0] > batch["gt"][k, 0, -1, 0])
+    assert 0 < flips < 24  # both orientations occur
+
+
+def test_restoring_iterator_state_reproduces_the_batches():
+    ds = train_dataset(ColumnSource(), batch_size=3, augment=TrainAugment(4, 6, jitter=0.1), seed=7, shard_index=0, shard_count=1)
+    it = train_iterator(ds)
+    for _ in range(4):
+        next(it)
+    state = it.get_state()
+    expected = [next(it) for _ in range(5)]
+    fresh = train_iterator(ds)
+    fresh.set_state(state)
+    for want in expected:
+        got = next(fresh)
+        for key in want:
+            np.testing.assert_array_equal(got[key], want[key])
+
+
+def test_shards_are_disjoint_and_cover_the_source():
+    seen = []
+    for shard in range(2):
+        ds = train_dataset(ColumnSource(n=8), batch_size=1, augment=TrainAugment(8, 12, flip=False), seed=0, shard_index=shard, shard_count=2)
+        seen.append({int(ds[i]["rgb"][0, 0, 0, 0] * 255) % 10 for i in range(4)})
+    assert seen[0].isdisjoint(seen[1]) and seen[0] | seen[1] == set(range(8))
+
+
+def test_eval_batches_keep_every_sample_with_a_mask():
+    batches = list(eval_batches(ColumnSource(n=5), batch_size=2))
+    assert [b["mask"].tolist() for b in batches] == [[1, 1], [1, 1], [1, 0]]
+    assert sum(len(b["names"]) for b in batches) == 5
+    assert all(b["rgb"].shape == (2, 8, 12, 3) for b in batches)
