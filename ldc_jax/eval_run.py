@@ -33,18 +33,20 @@ def evaluate_checkpoint(config: Any, checkpoint_dir: str | Path, out_dir: str | 
         out_dir=out_dir, num_panels=config.eval.num_panels, max_samples=config.eval.max_samples, **kw,
     )}
     if baseline:
-        try:
-            from ldc_jax.baselines import ip_basic
-        except ImportError:
-            ip_basic = None
-        if ip_basic is not None:
-            for mode in ("fast", "multiscale"):
-                acc = DepthMetrics(**kw)
-                for batch in eval_batches(source, batch_size=config.eval.batch_size):
-                    real = int(batch["mask"].sum())
-                    pred = ip_basic.predict_batch(batch["sparse"][:real], mode=mode)
-                    acc.add(pred, batch["gt"][:real], luma=batch["gray"][:real], name=batch["names"])
-                results[f"IP-Basic ({mode})"] = acc.result()
+        from ldc_jax.baselines import interpolation, ip_basic
+
+        classical = {
+            "IP-Basic (fast)": lambda d: ip_basic.predict_batch(d, mode="fast"),
+            "IP-Basic (multiscale)": lambda d: ip_basic.predict_batch(d, mode="multiscale"),
+            "nearest-neighbour interpolation": lambda d: interpolation.predict_batch(d, method="nearest"),
+            "linear interpolation": lambda d: interpolation.predict_batch(d, method="linear"),
+        }
+        for label, complete in classical.items():
+            acc = DepthMetrics(**kw)
+            for batch in eval_batches(source, batch_size=config.eval.batch_size):
+                real = int(batch["mask"].sum())
+                acc.add(complete(batch["sparse"][:real]), batch["gt"][:real], luma=batch["gray"][:real], name=batch["names"])
+            results[label] = acc.result()
     if jax.process_index() == 0:
         (out_dir / "comparison.json").write_text(json.dumps(
             {k: eval_lib._json_safe(v["per_image_mean"]) for k, v in results.items()}, indent=2))
