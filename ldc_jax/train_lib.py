@@ -2,8 +2,10 @@
 
 Resumes from the latest checkpoint in ``workdir`` (state and data iterator
 together), logs ``metrics.jsonl`` and a progress bar from process 0 only,
-checkpoints every ``train.checkpoint_every`` steps, at the end and on SIGTERM,
-and evaluates on the test split at the end (and every ``train.eval_every``).
+checkpoints every ``train.checkpoint_every`` steps, at the end and on SIGTERM
+(keeping the last ``train.keep_checkpoints``), evaluates on the test split at
+the end (and every ``train.eval_every``), and exports the model with the best
+validation RMSE to ``WORKDIR/best`` and the last one to ``WORKDIR/model``.
 """
 
 from __future__ import annotations
@@ -102,7 +104,7 @@ def build(config: Any, *, mesh: jax.sharding.Mesh | None = None) -> dict[str, An
     graphdef_eval, _, _ = ts.split_model(abstract, train=False)
     rep, bat = sharding.replicated(mesh), sharding.batch_sharding(mesh)
     step = jax.jit(
-        ts.make_train_step(graphdef_train, tx, config.loss, schedule=schedule),
+        ts.make_train_step(graphdef_train, tx, config.loss, schedule=schedule, remat=config.train.remat),
         in_shardings=(rep, bat, rep), out_shardings=(rep, rep), donate_argnums=0,
     )
     predict = eval_lib.make_predict(ts.make_eval_forward(graphdef_eval), flip_tta=config.eval.flip_tta)
@@ -157,6 +159,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     rng = jax.random.key(config.seed)
     images, t_log = 0, time.perf_counter()
     last_eval = None
+    best = _best_so_far(workdir)
     try:
         while int(jax.device_get(state.step)) < run["total_steps"]:
             step_idx = int(jax.device_get(state.step))
@@ -189,6 +192,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
                     os._exit(3)
             if config.train.eval_every and done % config.train.eval_every == 0 and done < run["total_steps"]:
                 last_eval = _evaluate(config, run, state, workdir / f"eval_{done}", log)
+                best = _keep_best(workdir, run, state, last_eval, done, best)
             if stop["signal"] is not None:
                 ckpt.save(done, state, data)
                 ckpt.wait()
@@ -206,18 +210,33 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     if jax.process_index() == 0:
         export_model(workdir / "model", run, state)
     result = _evaluate(config, run, state, workdir / "eval", log)
+    _keep_best(workdir, run, state, result, int(jax.device_get(state.step)), best)
     log.close()
     return result if result is not None else (last_eval or {})
 
 
-def export_model(directory: Path, run: dict, state: ts.TrainState) -> None:
+def export_model(directory: Path, run: dict, state: ts.TrainState, extra: dict | None = None) -> None:
     """The trained model as an ldc_jax model checkpoint (what ``eval.py --checkpoint`` reads)."""
     model = ts.abstract_model(run["model_config"])
     graphdef, _, _ = ts.split_model(model, train=False)
     params, batch_stats = jax.device_get((state.params, state.batch_stats))
     model = nnx.merge(graphdef, params, batch_stats)
-    meta = {"model": "ldcnet", "model_config": dataclasses.asdict(run["model_config"]), "step": int(state.step)}
+    meta = {"model": "ldcnet", "model_config": dataclasses.asdict(run["model_config"]), "step": int(state.step), **(extra or {})}
     model_checkpoint.save_model(directory, model, metadata=meta)
+
+
+def _best_so_far(workdir: Path) -> float:
+    meta = workdir / "best" / model_checkpoint.META_FILE
+    return json.loads(meta.read_text()).get("rmse", float("inf")) if meta.exists() else float("inf")
+
+
+def _keep_best(workdir: Path, run: dict, state: ts.TrainState, result: dict, step: int, best: float) -> float:
+    """Export the model to ``WORKDIR/best`` when its validation RMSE (per-image mean) improves."""
+    rmse = float(result["per_image_mean"]["rmse"])
+    if jax.process_index() == 0 and rmse < best:
+        export_model(workdir / "best", run, state, extra={"rmse": rmse, "step": step})
+        return rmse
+    return min(best, rmse)
 
 
 def _evaluate(config: Any, run: dict, state: ts.TrainState, out_dir: Path, log: _Logger) -> dict:

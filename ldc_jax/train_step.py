@@ -80,6 +80,7 @@ def make_train_step(
     *,
     schedule: optax.Schedule | None = None,
     axis_name: str | None = None,
+    remat: bool = False,
 ) -> Callable[[TrainState, Batch, jax.Array], tuple[TrainState, dict[str, jax.Array]]]:
     """Build ``train_step(state, batch, rng) -> (state, metrics)``.
 
@@ -87,6 +88,9 @@ def make_train_step(
     (N, H, W, 1) metres. ``loss_cfg`` holds ``reduction``, ``alpha``, ``beta``,
     ``ycbcr_mode``. A step whose loss or gradients are not finite leaves params,
     batch stats and optimiser state unchanged and counts itself in ``skipped``.
+    ``remat=True`` recomputes the forward pass during the backward pass
+    (``jax.checkpoint``) instead of keeping its activations: less memory, about
+    a third more compute, the same numbers.
     """
 
     def train_step(state: TrainState, batch: Batch, rng: jax.Array):
@@ -103,7 +107,8 @@ def make_train_step(
             )
             return terms["total"], (terms, nnx.state(model, nnx.BatchStat))
 
-        (loss, (terms, new_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+        objective = jax.checkpoint(loss_fn) if remat else loss_fn
+        (loss, (terms, new_stats)), grads = jax.value_and_grad(objective, has_aux=True)(
             state.params, state.batch_stats
         )
         # Under shard_map the loss is already the global batch's (psum/pmean inside), and

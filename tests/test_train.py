@@ -172,3 +172,25 @@ def test_eval_state_is_pure_pytree():
     leaves, treedef = jax.tree.flatten(state)
     again = jax.tree.unflatten(treedef, [jnp.asarray(x) for x in leaves])
     assert isinstance(again, ts.TrainState)
+
+
+def test_best_model_is_kept_and_remat_gives_the_same_step(tmp_path):
+    config = tiny.get_config()
+    config.train.num_steps = 2
+    config.train.eval_every = 1
+    train_and_evaluate(config, tmp_path)
+    meta = json.loads((tmp_path / "best" / checkpoint.META_FILE).read_text())
+    evals = [json.loads((tmp_path / d / "metrics.json").read_text())["per_image_mean"]["rmse"] for d in ("eval_1", "eval")]
+    assert meta["rmse"] == pytest.approx(min(evals)) and meta["step"] in (1, 2)
+
+    rng = np.random.default_rng(0)
+    batch = {"rgb": rng.random((2, 32, 64, 3), np.float32), "gray": rng.random((2, 32, 64, 1), np.float32),
+             "sparse": rng.random((2, 32, 64, 1), np.float32), "gt": rng.random((2, 32, 64, 1), np.float32) * 10}
+    losses = []
+    for remat in (False, True):
+        config.train.remat = remat
+        run = build(config)
+        state = initial_state(config, run)
+        _, metrics = run["step"](state, sharding.global_batch(run["mesh"], batch), jax.random.key(0))
+        losses.append((float(metrics["loss"]), float(metrics["grad_norm"])))
+    np.testing.assert_allclose(losses[0], losses[1], rtol=1e-5)
