@@ -120,23 +120,32 @@ def test_resume_after_hard_kill_is_bitwise_exact(tmp_path):
         assert a[step] == b[step], (step, a[step], b[step])
 
 
-def test_one_vs_four_devices_and_shard_map():
-    one = _worker("--devices", "1", "--mode", "jit", "--steps", "3")
-    four = _worker("--devices", "4", "--mode", "jit", "--steps", "3")
-    four_sm = _worker("--devices", "4", "--mode", "shard_map", "--steps", "3")
+@pytest.fixture(scope="module")
+def device_runs(tmp_path_factory):
+    """Three steps of the same global batches on 1 device (jit) and 4 devices (jit and
+    shard_map); the jit runs also save their final state."""
+    d = tmp_path_factory.mktemp("device_runs")
+    return {
+        "one": _worker("--devices", "1", "--mode", "jit", "--steps", "3", "--save", str(d / "from1")),
+        "four": _worker("--devices", "4", "--mode", "jit", "--steps", "3", "--save", str(d / "from4")),
+        "four_sm": _worker("--devices", "4", "--mode", "shard_map", "--steps", "3"),
+        "dir": d,
+    }
+
+
+def test_one_vs_four_devices_and_shard_map(device_runs):
+    one, four, four_sm = device_runs["one"], device_runs["four"], device_runs["four_sm"]
     assert four["devices"] == 4
     np.testing.assert_allclose(four["losses"], one["losses"], rtol=1e-5)
     np.testing.assert_allclose(four_sm["losses"], four["losses"], rtol=1e-5)
     np.testing.assert_allclose(four_sm["checksum"], four["checksum"], rtol=1e-5)
 
 
-def test_checkpoints_move_between_device_counts(tmp_path):
-    saved4 = _worker("--devices", "4", "--steps", "2", "--save", str(tmp_path / "from4"))
-    on1 = _worker("--devices", "1", "--steps", "0", "--restore", str(tmp_path / "from4"))
-    assert on1["checksum"] == saved4["checksum"]
-    saved1 = _worker("--devices", "1", "--steps", "1", "--save", str(tmp_path / "from1"))
-    on2 = _worker("--devices", "2", "--steps", "0", "--restore", str(tmp_path / "from1"))
-    assert on2["checksum"] == saved1["checksum"] and on2["devices"] == 2
+def test_checkpoints_move_between_device_counts(device_runs):
+    on1 = _worker("--devices", "1", "--steps", "0", "--restore", str(device_runs["dir"] / "from4"))
+    assert on1["checksum"] == device_runs["four"]["checksum"] and on1["devices"] == 1
+    on2 = _worker("--devices", "2", "--steps", "0", "--restore", str(device_runs["dir"] / "from1"))
+    assert on2["checksum"] == device_runs["one"]["checksum"] and on2["devices"] == 2
 
 
 def _free_port() -> int:
@@ -145,7 +154,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_two_processes_end_with_identical_parameters():
+def test_two_processes_end_with_identical_parameters(device_runs):
     port = str(_free_port())
     cmds = [
         [sys.executable, "-m", "tests.distributed_worker", "--process-id", str(i), "--num-processes", "2",
@@ -160,8 +169,7 @@ def test_two_processes_end_with_identical_parameters():
     assert [r["process"] for r in results] == [0, 1] and results[0]["devices"] == 2
     assert results[0]["checksum"] == results[1]["checksum"]
     assert results[0]["losses"] == results[1]["losses"]
-    one = _worker("--devices", "1", "--steps", "2")
-    np.testing.assert_allclose(results[0]["losses"], one["losses"], rtol=1e-5)
+    np.testing.assert_allclose(results[0]["losses"], device_runs["one"]["losses"][:2], rtol=1e-5)
 
 
 def test_eval_state_is_pure_pytree():
