@@ -64,3 +64,12 @@ def test_eval_batches_keep_every_sample_with_a_mask():
     assert [b["mask"].tolist() for b in batches] == [[1, 1], [1, 1], [1, 0]]
     assert sum(len(b["names"]) for b in batches) == 5
     assert all(b["rgb"].shape == (2, 8, 12, 3) for b in batches)
+
+
+def test_worker_processes_give_the_same_batches():
+    ds = train_dataset(ColumnSource(), batch_size=2, augment=TrainAugment(4, 6), seed=3, shard_index=0, shard_count=1)
+    inline, workers = train_iterator(ds), train_iterator(ds, workers=2)
+    for _ in range(4):
+        a, b = next(inline), next(workers)
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])

@@ -115,6 +115,10 @@ def train_iterator(ds: grain.MapDataset, *, workers: int = 0) -> grain.DatasetIt
     """A checkpointable iterator; ``workers`` > 0 prefetches in that many processes."""
     it_ds = ds.to_iter_dataset()
     if workers > 0:
+        from absl import flags
+
+        if not flags.FLAGS.is_parsed():  # grain's workers read absl flags; outside an absl app
+            flags.FLAGS.mark_as_parsed()
         it_ds = it_ds.mp_prefetch(grain.MultiprocessingOptions(num_workers=workers))
     return iter(it_ds)
 
