@@ -83,7 +83,7 @@ def evaluate(
     for b, batch in enumerate(eval_batches(source, batch_size=batch_size)):
         names = batch.pop("names")
         mask = batch.pop("mask")
-        out = jax.device_get(jitted(params, batch_stats, sharding.global_batch(mesh, batch)))
+        out = _run_global(jitted, params, batch_stats, batch, mesh)
         real = int(mask.sum())
         pred = np.maximum(out["depth"][:real], 0.0)
         metrics.add(pred, batch["gt"][:real], luma=batch["gray"][:real], name=names)
@@ -108,6 +108,20 @@ def evaluate(
         (out_dir / "metrics.json").write_text(json.dumps(_json_safe(result), indent=2))
         (out_dir / "metrics.md").write_text(format_markdown(result))
     return result
+
+
+def _run_global(jitted: Callable, params: Any, batch_stats: Any, batch: dict, mesh: jax.sharding.Mesh) -> dict:
+    """Run on the global batch: each process feeds its rows, every process gets all outputs."""
+    pc, pi = jax.process_count(), jax.process_index()
+    if pc == 1:
+        return jax.device_get(jitted(params, batch_stats, sharding.global_batch(mesh, batch)))
+    from jax.experimental import multihost_utils
+
+    n = len(batch["rgb"]) // pc
+    local = {k: v[pi * n : (pi + 1) * n] for k, v in batch.items()}
+    out = jitted(params, batch_stats, sharding.global_batch(mesh, local))
+    return multihost_utils.process_allgather(out, tiled=True)
+
 
 
 class _Head:

@@ -9,7 +9,9 @@ and ``jax.shard_map``.
   mesh with the batch sharded on ``"data"`` and the state replicated; batch
   statistics are those of the global batch.
 - Per-device form (``axis_name="data"``): run under ``jax.shard_map``; batch
-  statistics, loss sums and gradients are reduced with ``lax.pmean``/``psum``.
+  statistics and loss sums are reduced with ``lax.pmean``/``psum``, so the
+  loss is the global batch's and its gradient with respect to the replicated
+  parameters is the global gradient on every device.
 """
 
 from __future__ import annotations
