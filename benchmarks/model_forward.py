@@ -10,28 +10,22 @@ optimiser update). Compile time is lowering plus XLA compilation of the first
 call; step times are the median (and min) of ``--runs`` calls after one warm-up,
 each ended by ``block_until_ready``.
 
-Parameter values do not change the timings, so by default the model is built
-with NumPy draws of the released initialisers (``--init fast``; the eager JAX
-initialisation spends ~0.4 s compiling a truncated normal for every kernel
-shape); ``--init real`` uses ``LDCNet(config, rngs=...)`` as is.
+The model is built with ``LDCNet(config, rngs=...)``; its initialisers draw on
+the host, so building takes well under a second.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import statistics
 import sys
 import time
-from contextlib import ExitStack
 from pathlib import Path
-from unittest import mock
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
@@ -40,39 +34,11 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from ldc_jax.losses import ldcnet_loss  # noqa: E402
-from ldc_jax.models import layers  # noqa: E402
 from ldc_jax.models.ldcnet import PRESETS, LDCNet, count_params, preset  # noqa: E402
 
 
-def _numpy_rng(key: jax.Array) -> np.random.Generator:
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        key = jax.random.key_data(key)
-    return np.random.default_rng(np.asarray(key).ravel().tolist())
-
-
-def _np_released_conv_init(key, shape, dtype=jnp.float32):
-    kh, kw, cin, _ = shape
-    rng = _numpy_rng(key)
-    z = rng.standard_normal(shape, dtype=np.float32)
-    bad = np.abs(z) > 2.0
-    while bad.any():
-        z[bad] = rng.standard_normal(int(bad.sum()), dtype=np.float32)
-        bad = np.abs(z) > 2.0
-    return jnp.asarray(z * math.sqrt(1.3 * 2.0 / (kh * kw * cin)), dtype)
-
-
-def _np_torch_default_init(key, shape, dtype=jnp.float32):
-    kh, kw, _, cout = shape
-    bound = 1.0 / math.sqrt(kh * kw * cout)
-    return jnp.asarray(_numpy_rng(key).uniform(-bound, bound, shape).astype(np.float32), dtype)
-
-
-def build_model(config, *, seed: int = 0, init: str = "fast") -> LDCNet:
-    with ExitStack() as stack:
-        if init == "fast":
-            stack.enter_context(mock.patch.object(layers, "released_conv_init", _np_released_conv_init))
-            stack.enter_context(mock.patch.object(layers, "torch_default_init", _np_torch_default_init))
-        return LDCNet(config, rngs=nnx.Rngs(seed))
+def build_model(config, *, seed: int = 0) -> LDCNet:
+    return LDCNet(config, rngs=nnx.Rngs(seed))
 
 
 def make_batch(n: int, h: int, w: int, seed: int = 0):
@@ -114,7 +80,7 @@ def benchmark(args) -> dict:
         overrides["use_scan"] = True
     config = preset(args.preset, **overrides)
     t0 = time.perf_counter()
-    model = build_model(config, seed=args.seed, init=args.init)
+    model = build_model(config, seed=args.seed)
     build_s = time.perf_counter() - t0
     rgb, gray, sparse, gt = make_batch(args.batch, args.height, args.width, args.seed)
     results = {
@@ -124,7 +90,6 @@ def benchmark(args) -> dict:
         "height": args.height,
         "width": args.width,
         "params": count_params(model),
-        "init": args.init,
         "build_s": build_s,
         "device": str(jax.devices()[0].device_kind),
         "platform": jax.default_backend(),
@@ -194,7 +159,6 @@ def main(argv=None) -> None:
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--train", action="store_true", help="also time the train step")
     parser.add_argument("--use-scan", action="store_true", help="enhancer stages under lax.scan")
-    parser.add_argument("--init", default="fast", choices=["fast", "real"])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     args = parser.parse_args(argv)

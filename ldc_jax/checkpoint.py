@@ -61,7 +61,7 @@ def load_model(directory: str | Path, **config_overrides: Any) -> nnx.Module:
 
     ``config_overrides`` change non-structural LDCNet fields (e.g. ``size_policy="pad"``).
     """
-    from ldc_jax.models.enhancer import EnhanceNetwork, SCITestModel
+    from ldc_jax.models.enhancer import sci_test_model
     from ldc_jax.models.ldcnet import LDCNet, LDCNetConfig
 
     meta = read_metadata(directory)
@@ -74,9 +74,7 @@ def load_model(directory: str | Path, **config_overrides: Any) -> nnx.Module:
         model = nnx.eval_shape(lambda: LDCNet(cfg, rngs=nnx.Rngs(0)))
     elif kind == "sci":
         channels, layers = meta.get("channels", 3), meta.get("layers", 1)
-        model = nnx.eval_shape(
-            lambda: SCITestModel(EnhanceNetwork(3, channels, layers, ricd=False, illu_out="clamp", rngs=nnx.Rngs(0)))
-        )
+        model = nnx.eval_shape(lambda: sci_test_model(channels, layers, rngs=nnx.Rngs(0)))
     else:
         raise ValueError(f"{directory}: unknown model kind {kind!r} in {META_FILE}")
     return restore_into(directory, model)

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from ldc_jax.models.enhancer import EnhanceNetwork, SCITestModel, sci_enhancer
+from ldc_jax.models.enhancer import SCITestModel, sci_enhancer, sci_test_model
 from ldc_jax.models.layers import BatchNorm, Conv, ConvTranspose, PReLU
 from ldc_jax.models.ldcnet import LDCNet, LDCNetConfig
 
@@ -291,9 +291,7 @@ def load_released_sci(path: str | Path) -> SCITestModel:
         raise ConversionError(f"{path}: not an SCI state dict (enhance.in_conv.0.weight is missing)")
     channels = sd["enhance.in_conv.0.weight"].shape[0]
     layers = len({m.group(1) for k in sd if (m := re.match(r"enhance\.blocks\.(\d+)\.", k))}) or 1
-    model = nnx.eval_shape(
-        lambda: SCITestModel(EnhanceNetwork(3, channels, layers, ricd=False, illu_out="clamp", rngs=nnx.Rngs(0)))
-    )
+    model = nnx.eval_shape(lambda: sci_test_model(channels, layers, rngs=nnx.Rngs(0)))
     load_state_dict_into(
         model, sd, _ENHANCE_RULES, ignore=lambda key: key.startswith("calibrate."), source=str(path)
     )

@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Any
 
 import jax
-from flax import nnx
 
 from ldc_jax import checkpoint, eval_lib, report, sharding
 from ldc_jax import train_step as ts

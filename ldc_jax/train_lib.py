@@ -20,7 +20,6 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import numpy as np
 from flax import nnx
 
 from ldc_jax import checkpoint as model_checkpoint
@@ -161,12 +160,12 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     last_eval = None
     best = _best_so_far(workdir)
     try:
-        while int(jax.device_get(state.step)) < run["total_steps"]:
-            step_idx = int(jax.device_get(state.step))
+        step_idx = start
+        while step_idx < run["total_steps"]:
             batch = sharding.global_batch(mesh, next(data))
             state, metrics = run["step"](state, batch, jax.random.fold_in(rng, step_idx))
             images += config.train.batch_size
-            done = step_idx + 1
+            step_idx = done = step_idx + 1
             if done % config.train.log_every == 0 or done == run["total_steps"]:
                 m = jax.device_get(metrics)
                 dt = time.perf_counter() - t_log
@@ -198,7 +197,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
                 ckpt.wait()
                 log.info(f"signal {stop['signal']}: saved step {done} and stopped")
                 return {"stopped_at": done}
-        final = int(jax.device_get(state.step))
+        final = step_idx
         if ckpt.latest_step() != final and int(jax.device_get(state.skipped)) == 0:
             ckpt.save(final, state, data)
         ckpt.wait()

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from configs import tiny
-from ldc_jax import convert, eval_lib, sharding
+from ldc_jax import eval_lib
 from ldc_jax import train_step as ts
 from ldc_jax.data import depth_io
 from ldc_jax.eval_run import evaluate_checkpoint

@@ -10,8 +10,6 @@ the jitted forward and gradient functions are shared at module level.
 
 from __future__ import annotations
 
-import math
-from unittest import mock
 
 import jax
 import jax.numpy as jnp
@@ -33,38 +31,9 @@ RICD_5_3_PARAMS = 57
 # --------------------------------------------------------------------------- helpers
 
 
-def _numpy_rng(key: jax.Array) -> np.random.Generator:
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        key = jax.random.key_data(key)
-    return np.random.default_rng(np.asarray(key).ravel().tolist())
-
-
-def _np_released_conv_init(key, shape, dtype=jnp.float32):
-    """Same law as ``layers.released_conv_init`` (truncated normal at +-2 std), drawn by NumPy."""
-    kh, kw, cin, _ = shape
-    rng = _numpy_rng(key)
-    z = rng.standard_normal(shape)
-    bad = np.abs(z) > 2.0
-    while bad.any():
-        z[bad] = rng.standard_normal(int(bad.sum()))
-        bad = np.abs(z) > 2.0
-    return jnp.asarray(z * math.sqrt(1.3 * 2.0 / (kh * kw * cin)), dtype)
-
-
-def _np_torch_default_init(key, shape, dtype=jnp.float32):
-    """Same law as ``layers.torch_default_init``, drawn by NumPy."""
-    kh, kw, _, cout = shape
-    bound = 1.0 / math.sqrt(kh * kw * cout)
-    return jnp.asarray(_numpy_rng(key).uniform(-bound, bound, shape), dtype)
-
-
 def build(config: LDCNetConfig, seed: int = 0) -> LDCNet:
-    """A real model in well under a second (see the module docstring)."""
-    with (
-        mock.patch.object(layers, "released_conv_init", _np_released_conv_init),
-        mock.patch.object(layers, "torch_default_init", _np_torch_default_init),
-    ):
-        return LDCNet(config, rngs=nnx.Rngs(seed))
+    """A real model (the initialisers draw on the host, so this takes well under a second)."""
+    return LDCNet(config, rngs=nnx.Rngs(seed))
 
 
 def make_inputs(n: int, h: int, w: int, seed: int = 0):

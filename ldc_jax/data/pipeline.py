@@ -11,7 +11,7 @@ augmentation). Batches are dicts of NumPy arrays, NHWC float32:
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from typing import Any, Protocol
 
 import grain
@@ -138,7 +138,3 @@ def eval_batches(source: Source, *, batch_size: int) -> Iterator[dict[str, np.nd
         batch["mask"] = np.array([1.0] * real + [0.0] * (batch_size - real), np.float32)
         batch["names"] = [str(e.get("name", i)) for e, i in zip(examples, idx)][:real]
         yield batch
-
-
-def first_n(source: Source, n: int) -> Sequence[dict[str, Any]]:
-    return [source[i] for i in range(min(n, len(source)))]

@@ -217,6 +217,11 @@ class SCITestModel(nnx.Module):
         return m, jnp.clip(image / m, 0.0, 1.0)
 
 
+def sci_test_model(channels: int = 3, layers: int = 1, *, rngs: nnx.Rngs) -> SCITestModel:
+    """SCI's test-time network for 3-channel images (``EnhanceNetwork(layers, channels)``)."""
+    return SCITestModel(EnhanceNetwork(3, channels, layers, ricd=False, illu_out="clamp", rngs=rngs))
+
+
 __all__ = [
     "BatchNorm",
     "CalibrateNetwork",
