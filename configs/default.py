@@ -15,6 +15,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.data = ml_collections.ConfigDict()
     c.data.name = "synthetic"  # synthetic | kitti | kitti_like | carla | robotcar | list
     c.data.root = ""
+    c.data.seed = -1  # synthetic scenes' seed; -1: the run's seed
     c.data.train_size = 2000  # synthetic: samples in the train split
     c.data.test_size = 100
     c.data.height = 320  # synthetic render size

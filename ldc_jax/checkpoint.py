@@ -74,7 +74,10 @@ def load_model(directory: str | Path, **config_overrides: Any) -> nnx.Module:
         model = nnx.eval_shape(lambda: LDCNet(cfg, rngs=nnx.Rngs(0)))
     elif kind == "sci":
         channels, layers = meta.get("channels", 3), meta.get("layers", 1)
-        model = nnx.eval_shape(lambda: sci_test_model(channels, layers, rngs=nnx.Rngs(0)))
+        ricd, kernels = bool(meta.get("ricd", False)), tuple(meta.get("ricd_kernels", (5, 3)))
+        model = nnx.eval_shape(
+            lambda: sci_test_model(channels, layers, ricd=ricd, ricd_kernels=kernels, rngs=nnx.Rngs(0))
+        )
     else:
         raise ValueError(f"{directory}: unknown model kind {kind!r} in {META_FILE}")
     return restore_into(directory, model)

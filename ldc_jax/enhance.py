@@ -1,9 +1,11 @@
-"""Low-light enhancement of a folder of images with a released SCI network.
+"""Low-light enhancement: a folder of images through SCI or SCI+RICD (released or trained weights).
 
 CLI::
 
     python -m ldc_jax.enhance run --weights medium.pt --input DIR --output DIR
-    python -m ldc_jax.enhance train ...      # not implemented yet (issue 8)
+    python -m ldc_jax.enhance run --weights runs/enhance_sci/model --input DIR --output DIR
+    python -m ldc_jax.enhance train --config configs/enhance_sci.py --workdir runs/enhance_sci
+    python -m ldc_jax.enhance compare --method SCI=medium.pt --synthetic 24 --folder DIR ...
 
 ``run`` reads every PNG/JPEG/BMP file directly inside ``--input`` (sorted by
 name, any size, one image at a time, no resizing) and writes, for each input
@@ -123,17 +125,27 @@ def list_images(input_dir: str | Path) -> list[Path]:
 
 
 def load_weights(weights: str | Path) -> nnx.Module:
-    """The SCI test-time model of a released ``.pt``/``.pth``/``.npz`` state dict."""
-    from ldc_jax.convert import load_released_sci
-
+    """The SCI test-time model of a released ``.pt``/``.pth``/``.npz`` state dict, or of an
+    ldc_jax model checkpoint directory (``enhance train`` writes ``WORKDIR/model``), in eval mode."""
     weights = Path(weights)
     if not weights.exists():
         raise EnhanceError(f"weights file {weights} does not exist")
+    if weights.is_dir():
+        from ldc_jax import checkpoint
+
+        meta = checkpoint.read_metadata(weights)
+        if meta.get("model") != "sci":
+            raise EnhanceError(f"{weights} holds a {meta.get('model')!r} model, not an enhancer (SCI)")
+        model = checkpoint.load_model(weights)
+        model.eval()
+        return model
     if weights.suffix.lower() not in WEIGHT_SUFFIXES:
         raise EnhanceError(
             f"weights file {weights}: unknown type {weights.suffix!r} "
-            f"(want {', '.join(WEIGHT_SUFFIXES)})"
+            f"(want {', '.join(WEIGHT_SUFFIXES)} or a model checkpoint directory)"
         )
+    from ldc_jax.convert import load_released_sci
+
     return load_released_sci(weights)
 
 
@@ -237,32 +249,60 @@ def run(
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m ldc_jax.enhance",
-        description="Low-light enhancement with SCI (run) and, later, its training (train).",
+        description="Low-light enhancement with SCI / SCI+RICD: run, train, compare.",
     )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="{run,train}")
-    p_run = sub.add_parser("run", help="enhance a folder of images with released SCI weights")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="{run,train,compare}")
+    p_run = sub.add_parser("run", help="enhance a folder of images")
     p_run.add_argument(
-        "--weights", required=True, help="released SCI state dict (.pt, .pth or .npz)"
+        "--weights", required=True,
+        help="released SCI state dict (.pt, .pth or .npz) or a model directory written by 'train'",
     )
     p_run.add_argument("--input", required=True, help="folder of PNG/JPEG/BMP images")
     p_run.add_argument(
         "--output", required=True, help="folder for the outputs (created if missing)"
     )
-    # Any options are accepted (and ignored) for now, so that the message below
-    # is what a user sees rather than an argparse error.
-    sub.add_parser("train", help="train the enhancer (not implemented yet; see issue 8)")
+    # The train options are absl/ml_collections flags (--config, --config.x.y=..., --workdir),
+    # parsed by ldc_jax.enhance_train's own flag set.
+    sub.add_parser("train", help="train SCI or SCI+RICD self-supervised (--config FILE --workdir DIR)",
+                   add_help=False)
+    sub.add_parser("compare", help="the NIQE / DE / PSNR / SSIM table of several methods "
+                                   "(python -m ldc_jax.enhance compare --help)", add_help=False)
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the exit status (0 ok, 1 bad input, 2 usage/not implemented)."""
-    parser = build_parser()
-    args, extra = parser.parse_known_args(argv)
-    if args.command != "train" and extra:
-        parser.error(f"unrecognized arguments: {' '.join(extra)}")
-    if args.command == "train":
-        print(f"{parser.prog} train: not implemented yet; see issue 8", file=sys.stderr)
+def _train_main(argv: Sequence[str]) -> int:
+    from absl import flags
+    from ml_collections import config_flags
+
+    fv = flags.FlagValues()
+    config_flags.DEFINE_config_file("config", "configs/enhance_sci.py", "enhancement config file",
+                                    flag_values=fv, lock_config=True)
+    flags.DEFINE_string("workdir", None, "checkpoints, logs, previews and the exported model", flag_values=fv)
+    try:
+        fv(["python -m ldc_jax.enhance train", *argv])
+        if not fv.workdir:
+            raise flags.Error("--workdir is required")
+    except flags.Error as e:
+        print(f"python -m ldc_jax.enhance train: error: {e}", file=sys.stderr)
         return 2
+    from ldc_jax.enhance_train import train
+
+    train(fv.config, fv.workdir)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the exit status (0 ok, 1 bad input, 2 usage)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    command = argv[0] if argv else None
+    if command == "train":
+        return _train_main(argv[1:])
+    if command == "compare":
+        from ldc_jax.enhance_compare import main as compare_main
+
+        return compare_main(argv[1:])
+    args = parser.parse_args(argv)
     from ldc_jax.convert import ConversionError
 
     try:

@@ -15,6 +15,28 @@ from ldc_jax.data.sources import make_source
 from ldc_jax.metrics.depth import DepthMetrics
 
 
+def evaluate_baselines(config: Any, source: Any) -> dict[str, dict]:
+    """DepthMetrics results of the classical completions (IP-Basic fast/multiscale, nearest and
+    linear interpolation of the sparse input) on ``source``, keyed by method label."""
+    from ldc_jax.baselines import interpolation, ip_basic
+
+    classical = {
+        "IP-Basic (fast)": lambda d: ip_basic.predict_batch(d, mode="fast"),
+        "IP-Basic (multiscale)": lambda d: ip_basic.predict_batch(d, mode="multiscale"),
+        "nearest-neighbour interpolation": lambda d: interpolation.predict_batch(d, method="nearest"),
+        "linear interpolation": lambda d: interpolation.predict_batch(d, method="linear"),
+    }
+    kw = dict(dark_threshold=config.eval.dark_threshold, bright_threshold=config.eval.bright_threshold)
+    results = {}
+    for label, complete in classical.items():
+        acc = DepthMetrics(**kw)
+        for batch in eval_batches(source, batch_size=config.eval.batch_size):
+            real = int(batch["mask"].sum())
+            acc.add(complete(batch["sparse"][:real]), batch["gt"][:real], luma=batch["gray"][:real], name=batch["names"])
+        results[label] = acc.result()
+    return results
+
+
 def evaluate_checkpoint(config: Any, checkpoint_dir: str | Path, out_dir: str | Path, *, baseline: bool = True,
                         metrics_jsonl: Path | None = None) -> dict[str, dict]:
     """Metrics of the model under ``checkpoint_dir`` (and of IP-Basic) on ``config``'s test split."""
@@ -32,20 +54,7 @@ def evaluate_checkpoint(config: Any, checkpoint_dir: str | Path, out_dir: str | 
         out_dir=out_dir, num_panels=config.eval.num_panels, max_samples=config.eval.max_samples, **kw,
     )}
     if baseline:
-        from ldc_jax.baselines import interpolation, ip_basic
-
-        classical = {
-            "IP-Basic (fast)": lambda d: ip_basic.predict_batch(d, mode="fast"),
-            "IP-Basic (multiscale)": lambda d: ip_basic.predict_batch(d, mode="multiscale"),
-            "nearest-neighbour interpolation": lambda d: interpolation.predict_batch(d, method="nearest"),
-            "linear interpolation": lambda d: interpolation.predict_batch(d, method="linear"),
-        }
-        for label, complete in classical.items():
-            acc = DepthMetrics(**kw)
-            for batch in eval_batches(source, batch_size=config.eval.batch_size):
-                real = int(batch["mask"].sum())
-                acc.add(complete(batch["sparse"][:real]), batch["gt"][:real], luma=batch["gray"][:real], name=batch["names"])
-            results[label] = acc.result()
+        results.update(evaluate_baselines(config, source))
     if jax.process_index() == 0:
         (out_dir / "comparison.json").write_text(json.dumps(
             {k: eval_lib._json_safe(v["per_image_mean"]) for k, v in results.items()}, indent=2))

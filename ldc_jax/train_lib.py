@@ -12,10 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import signal
-import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -29,62 +25,13 @@ from ldc_jax.data.pipeline import TrainAugment, train_dataset, train_iterator
 from ldc_jax.data.sources import make_source
 from ldc_jax.models.ldcnet import LDCNetConfig
 from ldc_jax.train_checkpoint import TrainCheckpointer
-
-
-class TrainingStopped(RuntimeError):
-    """Training gave up (e.g. too many consecutive non-finite updates)."""
+from ldc_jax.train_loop import Logger, TrainingStopped, run_loop  # noqa: F401 (TrainingStopped: re-export)
 
 
 def model_config(config: Any) -> LDCNetConfig:
     fields = config.model.to_dict()
     fields["ricd_kernels"] = tuple(fields["ricd_kernels"])
     return LDCNetConfig.from_mapping(fields)
-
-
-class _Logger:
-    """``metrics.jsonl`` (one JSON object per logged step), TensorBoard events under
-    ``tb/`` and stdout; process 0 only."""
-
-    def __init__(self, workdir: Path):
-        self.active = jax.process_index() == 0
-        self.path = workdir / "metrics.jsonl"
-        self._file = open(self.path, "a") if self.active else None
-        self._tb = None
-        if self.active:
-            try:
-                from tensorboardX import SummaryWriter
-
-                self._tb = SummaryWriter(str(workdir / "tb"))
-            except ImportError:  # pragma: no cover - optional at run time
-                pass
-
-    def write(self, record: dict) -> None:
-        if self._file:
-            self._file.write(json.dumps(record) + "\n")
-            self._file.flush()
-        if self._tb is not None:
-            for key, value in record.items():
-                if key != "step":
-                    self._tb.add_scalar(f"train/{key}", value, record["step"])
-            self._tb.flush()
-
-    def info(self, msg: str) -> None:
-        if self.active:
-            print(msg, flush=True)
-
-    def close(self) -> None:
-        if self._file:
-            self._file.close()
-        if self._tb is not None:
-            self._tb.close()
-
-
-def _progress(total: int, initial: int, active: bool):
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover
-        return None
-    return tqdm(total=total, initial=initial, disable=not active, dynamic_ncols=True, file=sys.stdout)
 
 
 def build(config: Any, *, mesh: jax.sharding.Mesh | None = None) -> dict[str, Any]:
@@ -133,7 +80,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     """Train (resuming if ``workdir`` holds checkpoints), then evaluate. Returns the final metrics."""
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
-    log = _Logger(workdir)
+    log = Logger(workdir)
     log.info(f"process {jax.process_index()}/{jax.process_count()}, devices {jax.device_count()}")
     if jax.process_index() == 0:
         (workdir / "config.json").write_text(config.to_json(indent=2))
@@ -150,68 +97,31 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     if ckpt.latest_step() is not None:
         start, state = ckpt.restore(state, data)
         log.info(f"resumed from step {start}")
-    start = int(jax.device_get(state.step))
 
-    stop = {"signal": None}
-    previous = signal.signal(signal.SIGTERM, lambda signum, frame: stop.update(signal=signum))
-    bar = _progress(run["total_steps"], start, log.active)
-    rng = jax.random.key(config.seed)
-    images, t_log = 0, time.perf_counter()
-    last_eval = None
     best = _best_so_far(workdir)
+    last_eval: dict = {}
+
+    def on_eval(state: ts.TrainState, step: int) -> None:
+        nonlocal best, last_eval
+        last_eval = _evaluate(config, run, state, workdir / f"eval_{step}", log)
+        best = _keep_best(workdir, run, state, last_eval, step, best)
+
     try:
-        step_idx = start
-        while step_idx < run["total_steps"]:
-            batch = sharding.global_batch(mesh, next(data))
-            state, metrics = run["step"](state, batch, jax.random.fold_in(rng, step_idx))
-            images += config.train.batch_size
-            step_idx = done = step_idx + 1
-            if done % config.train.log_every == 0 or done == run["total_steps"]:
-                m = jax.device_get(metrics)
-                dt = time.perf_counter() - t_log
-                record = {"step": done, **{k: float(v) for k, v in m.items()}, "images_per_s": images / dt,
-                          "skipped_total": int(jax.device_get(state.skipped_total))}
-                log.write(record)
-                if bar is not None:
-                    bar.set_postfix(loss=f"{record['loss']:.4g}", lr=f"{record.get('lr', 0):.2g}", img_s=f"{record['images_per_s']:.2f}")
-                images, t_log = 0, time.perf_counter()
-            if bar is not None:
-                bar.update(1)
-            skipped = int(jax.device_get(state.skipped))
-            if skipped >= config.train.max_consecutive_skips:
-                raise TrainingStopped(
-                    f"{skipped} consecutive steps had a non-finite loss or gradient (last at step {done}); "
-                    f"stopping with the last good checkpoint at step {ckpt.latest_step()} in {ckpt.directory}"
-                )
-            if skipped == 0 and done % config.train.checkpoint_every == 0:
-                ckpt.save(done, state, data)
-                if done == config.train.get("debug_exit_after", 0):
-                    # Tests: die like a killed process, right after a complete checkpoint.
-                    ckpt.wait()
-                    os._exit(3)
-            if config.train.eval_every and done % config.train.eval_every == 0 and done < run["total_steps"]:
-                last_eval = _evaluate(config, run, state, workdir / f"eval_{done}", log)
-                best = _keep_best(workdir, run, state, last_eval, done, best)
-            if stop["signal"] is not None:
-                ckpt.save(done, state, data)
-                ckpt.wait()
-                log.info(f"signal {stop['signal']}: saved step {done} and stopped")
-                return {"stopped_at": done}
-        final = step_idx
-        if ckpt.latest_step() != final and int(jax.device_get(state.skipped)) == 0:
-            ckpt.save(final, state, data)
-        ckpt.wait()
+        state, stopped_at = run_loop(
+            state=state, step_fn=run["step"], data=data, mesh=mesh, ckpt=ckpt, log=log,
+            total_steps=run["total_steps"], train_cfg=config.train, seed=config.seed, on_eval=on_eval,
+        )
     finally:
-        signal.signal(signal.SIGTERM, previous)
-        if bar is not None:
-            bar.close()
         ckpt.close()
+    if stopped_at is not None:
+        log.close()
+        return {"stopped_at": stopped_at}
     if jax.process_index() == 0:
         export_model(workdir / "model", run, state)
     result = _evaluate(config, run, state, workdir / "eval", log)
     _keep_best(workdir, run, state, result, int(jax.device_get(state.step)), best)
     log.close()
-    return result if result is not None else (last_eval or {})
+    return result if result is not None else last_eval
 
 
 def export_model(directory: Path, run: dict, state: ts.TrainState, extra: dict | None = None) -> None:
@@ -238,7 +148,7 @@ def _keep_best(workdir: Path, run: dict, state: ts.TrainState, result: dict, ste
     return min(best, rmse)
 
 
-def _evaluate(config: Any, run: dict, state: ts.TrainState, out_dir: Path, log: _Logger) -> dict:
+def _evaluate(config: Any, run: dict, state: ts.TrainState, out_dir: Path, log: Logger) -> dict:
     source = make_source(config.data, "test", seed=config.seed)
     result = eval_lib.evaluate(
         run["predict"], state.params, state.batch_stats, source,

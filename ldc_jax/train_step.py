@@ -83,30 +83,36 @@ def make_train_step(
     schedule: optax.Schedule | None = None,
     axis_name: str | None = None,
     remat: bool = False,
+    compute_loss: Callable[[nnx.Module, Batch], dict[str, jax.Array]] | None = None,
 ) -> Callable[[TrainState, Batch, jax.Array], tuple[TrainState, dict[str, jax.Array]]]:
     """Build ``train_step(state, batch, rng) -> (state, metrics)``.
 
     ``batch``: ``rgb`` (N, H, W, 3), ``gray`` (N, H, W, 1), ``sparse`` and ``gt``
     (N, H, W, 1) metres. ``loss_cfg`` holds ``reduction``, ``alpha``, ``beta``,
-    ``ycbcr_mode``. A step whose loss or gradients are not finite leaves params,
+    ``ycbcr_mode``. Another task passes ``compute_loss(model, batch)`` returning
+    its loss terms with the objective under ``"total"`` (``loss_cfg`` is then unused);
+    the metrics are ``loss`` plus every other term. A step whose loss or gradients are not finite leaves params,
     batch stats and optimiser state unchanged and counts itself in ``skipped``.
     ``remat=True`` recomputes the forward pass during the backward pass
     (``jax.checkpoint``) instead of keeping its activations: less memory, about
     a third more compute, the same numbers.
     """
 
+    def ldcnet_objective(model: nnx.Module, batch: Batch) -> dict[str, jax.Array]:
+        out = model(batch["rgb"], batch["gray"], batch["sparse"])
+        return losses.ldcnet_loss(
+            out, batch["gt"], reduction=loss_cfg.reduction, alpha=loss_cfg.alpha,
+            beta=loss_cfg.beta, ycbcr_mode=loss_cfg.ycbcr_mode, axis_name=axis_name,
+        )
+
     def train_step(state: TrainState, batch: Batch, rng: jax.Array):
-        del rng  # LDCNet has no stochastic layers; kept for the step's signature.
+        del rng  # no stochastic layers; kept for the step's signature.
 
         def loss_fn(params, batch_stats):
             # Fresh Variable objects at this trace level, so BN may update them.
             batch_stats = jax.tree.map(jnp.asarray, batch_stats)
             model = nnx.merge(graphdef, params, batch_stats)
-            out = model(batch["rgb"], batch["gray"], batch["sparse"])
-            terms = losses.ldcnet_loss(
-                out, batch["gt"], reduction=loss_cfg.reduction, alpha=loss_cfg.alpha,
-                beta=loss_cfg.beta, ycbcr_mode=loss_cfg.ycbcr_mode, axis_name=axis_name,
-            )
+            terms = (compute_loss or ldcnet_objective)(model, batch)
             return terms["total"], (terms, nnx.state(model, nnx.BatchStat))
 
         objective = jax.checkpoint(loss_fn) if remat else loss_fn

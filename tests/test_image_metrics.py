@@ -55,6 +55,17 @@ def test_niqe_finite_on_noise_and_cropping():
     assert im.niqe(img[:192, :288]) == pytest.approx(q, abs=1e-12)
 
 
+def test_niqe_of_a_single_block_is_finite():
+    # MATLAB's nancov of one observation is the zero matrix (not NaN), so one block
+    # gives the Mahalanobis distance under cov_p / 2, a finite number.
+    rng = np.random.default_rng(2)
+    img = rng.uniform(0, 255, (96, 96))
+    q = im.niqe(img)
+    assert math.isfinite(q) and q > 0
+    wider = np.concatenate([img, rng.uniform(0, 255, (96, 60))], axis=1)  # still one block
+    assert im.niqe(wider) == pytest.approx(q, abs=1e-12)
+
+
 def test_imresize_half_matches_matlab_on_constant_and_ramp():
     # antialiased bicubic keeps constants and (away from the borders) linear ramps
     const = np.full((16, 12), 7.0)

@@ -204,6 +204,6 @@ def test_cli_errors(tmp_path):
     with pytest.raises(enhance.EnhanceError, match="broken.png"):
         enhance.read_rgb(bad / "broken.png")
 
-    res = _cli("train")
+    res = _cli("train", "--config", "configs/enhance_sci.py")
     assert res.returncode == 2
-    assert "not implemented yet" in res.stderr and "issue 8" in res.stderr
+    assert "--workdir is required" in res.stderr

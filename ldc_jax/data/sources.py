@@ -8,7 +8,11 @@ from ldc_jax.data.pipeline import Source
 
 
 def make_source(data_cfg: Any, split: str, *, seed: int = 0) -> Source:
-    """The random-access source of ``split`` ("train" or "test") for ``data_cfg.name``."""
+    """The random-access source of ``split`` ("train" or "test") for ``data_cfg.name``.
+
+    Synthetic scenes are drawn from ``data_cfg.seed`` when it is set (>= 0), else
+    from ``seed`` (the run's), so experiments can vary the run seed over fixed data.
+    """
     if split not in ("train", "test"):
         raise ValueError(f"split must be 'train' or 'test', got {split!r}")
     name = data_cfg.name
@@ -16,6 +20,8 @@ def make_source(data_cfg: Any, split: str, *, seed: int = 0) -> Source:
         from ldc_jax.data import synthetic
 
         cfg = synthetic.SyntheticNightConfig(height=data_cfg.height, width=data_cfg.width)
+        data_seed = data_cfg.get("seed", -1)
+        seed = seed if data_seed is None or data_seed < 0 else data_seed
         num = data_cfg.train_size if split == "train" else data_cfg.test_size
         return synthetic.SyntheticNightSource(num, seed, split, cfg)
     try:

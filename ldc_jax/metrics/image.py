@@ -263,9 +263,12 @@ def _block_features(block: np.ndarray) -> list[float]:
 
 
 def _nan_cov(x: np.ndarray) -> np.ndarray:
-    """``nancov``: covariance (N - 1) over the rows without any NaN."""
+    """``nancov``: covariance (N - 1) over the rows without any NaN; as MATLAB's, zeros for
+    a single row (MATLAB normalises by N when N = 1), NaN for none."""
     rows = x[~np.any(np.isnan(x), axis=1)]
-    if rows.shape[0] < 2:
+    if rows.shape[0] == 1:
+        return np.zeros((x.shape[1], x.shape[1]))
+    if rows.shape[0] == 0:
         return np.full((x.shape[1], x.shape[1]), np.nan)
     return np.cov(rows, rowvar=False)
 

@@ -217,9 +217,15 @@ class SCITestModel(nnx.Module):
         return m, jnp.clip(image / m, 0.0, 1.0)
 
 
-def sci_test_model(channels: int = 3, layers: int = 1, *, rngs: nnx.Rngs) -> SCITestModel:
-    """SCI's test-time network for 3-channel images (``EnhanceNetwork(layers, channels)``)."""
-    return SCITestModel(EnhanceNetwork(3, channels, layers, ricd=False, illu_out="clamp", rngs=rngs))
+def sci_test_model(
+    channels: int = 3, layers: int = 1, *, ricd: bool = False, ricd_kernels: tuple[int, int] = (5, 3),
+    rngs: nnx.Rngs,
+) -> SCITestModel:
+    """SCI's test-time network for 3-channel images (``EnhanceNetwork(layers, channels)``),
+    with the RICD branch for SCI+RICD."""
+    return SCITestModel(
+        EnhanceNetwork(3, channels, layers, ricd=ricd, ricd_kernels=ricd_kernels, illu_out="clamp", rngs=rngs)
+    )
 
 
 __all__ = [
