@@ -47,11 +47,11 @@ def get_config() -> ml_collections.ConfigDict:
 
     c.train = ml_collections.ConfigDict()
     c.train.batch_size = 4
-    c.train.num_steps = 1500
+    c.train.num_steps = 800
     c.train.log_every = 50
-    c.train.eval_every = 500  # steps between preview grids (WORKDIR/samples/)
+    c.train.eval_every = 200  # steps between preview grids (WORKDIR/samples/)
     c.train.num_previews = 3
-    c.train.checkpoint_every = 500
+    c.train.checkpoint_every = 200
     c.train.keep_checkpoints = 2
     c.train.max_consecutive_skips = 5
     c.train.num_devices = 0

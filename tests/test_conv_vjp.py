@@ -1,4 +1,4 @@
-"""``conv2d_fast_wgrad`` against ``jax.vjp`` of ``ops.conv2d``: values, both gradients, transforms."""
+"""``conv2d_fast_wgrad`` against ``jax.vjp`` of ``ops.conv2d``: value, gradients, transforms."""
 
 from __future__ import annotations
 
@@ -56,7 +56,12 @@ def _assert_close(got, want, tol, what):
 
 # Odd and even sizes alternate over the grid; all large enough for VALID 7x7 at dilation 2.
 _SIZES = [(13, 15), (14, 16), (15, 14), (16, 13)]
-_GRID = list(itertools.product((1, 3, 5, 7), (1, 2), (1, 2), ("SAME", "VALID", 2)))
+# (1x1 kernels ignore dilation, so their dilation-2 cases are left out.)
+_GRID = [
+    (k, s, d, p)
+    for k, s, d, p in itertools.product((1, 3, 5, 7), (1, 2), (1, 2), ("SAME", "VALID", 2))
+    if not (k == 1 and d == 2)
+]
 
 
 @pytest.fixture
@@ -90,6 +95,7 @@ def test_matches_conv2d_float64(k, stride, dilation, padding, many_blocks):
         ((3, 5), (1, 2), (2, 1), "SAME", 15, 18),
         ((2, 4), 2, 1, "VALID", 11, 10),
         ((3, 3), 2, 1, ((2, 0), (1, -1)), 12, 13),
+        ((3, 3), 1, 1, ((0, 2), (0, 2)), 10, 9),
     ],
 )
 @pytest.mark.parametrize("blocks", ["one", "many"])
@@ -107,9 +113,9 @@ def test_matches_conv2d_float32(kernel, stride, dilation, padding, h, w, blocks,
 
 
 @pytest.mark.parametrize("n,h", [(3, 7), (5, 4)])
-@pytest.mark.parametrize("chunk_rows", [1, 3, 9, 15, 100])
+@pytest.mark.parametrize("chunk_rows", [1, 3, 9, 15])
 def test_block_sizes_and_ragged_ends(n, h, chunk_rows):
-    """Blocks of 1..several rows, whole images, several images; ragged last blocks."""
+    """Blocks of 1 and 3 rows, whole images, 2-3 images; ragged last blocks."""
     with jax.enable_x64(True):
         rng = np.random.default_rng(chunk_rows)
         kw = dict(stride=1, padding="SAME", dilation=1)
@@ -117,10 +123,12 @@ def test_block_sizes_and_ragged_ends(n, h, chunk_rows):
             rng, jnp.float64, n=n, h=h, w=6, cin=2, cout=3, kernel=(3, 3), **kw
         )
         row_bytes = g.shape[2] * 9 * 2 * 8  # Wo * taps * C_in * itemsize
-        got = conv_vjp._weight_grad(
-            x, g, (3, 3), (1, 1), ((1, 1), (1, 1)), (1, 1), kern.dtype,
-            chunk_bytes=chunk_rows * row_bytes,
-        )
+        got = jax.jit(
+            lambda x, g: conv_vjp._weight_grad(
+                x, g, (3, 3), (1, 1), ((1, 1), (1, 1)), (1, 1), kern.dtype,
+                chunk_bytes=chunk_rows * row_bytes,
+            )
+        )(x, g)
         _assert_close(got, want, F64_TOL, "dw")
 
 

@@ -292,6 +292,24 @@ def test_scan_and_unrolled_stages_agree_in_train_mode():
         assert np.all(v != (0.0 if k[-1] == "mean" else 1.0)), k
 
 
+def test_fast_weight_gradient_convs_give_the_same_loss_and_gradients():
+    """``conv_impl="fast_wgrad"`` changes how weight gradients are computed, not what they are."""
+    plain = build(preset("official", bc=2), seed=5)
+    fast = build(preset("official", bc=2, conv_impl="fast_wgrad"), seed=5)
+    assert {m.conv_impl for _, m in nnx.iter_modules(fast) if isinstance(m, layers.Conv)} == {"fast_wgrad"}
+    plain.train()
+    fast.train()
+    rgb, gray, sparse, gt = make_inputs(2, 32, 48, seed=6)
+    loss_p, grads_p = loss_and_grads(plain, rgb, gray, sparse, gt)
+    loss_f, grads_f = loss_and_grads(fast, rgb, gray, sparse, gt)
+    np.testing.assert_allclose(float(loss_f), float(loss_p), rtol=1e-6)
+    gp, gf = flat(grads_p), flat(grads_f)
+    assert gp.keys() == gf.keys()
+    for k in gp:
+        scale = np.abs(gp[k]).max() + 1e-12
+        np.testing.assert_allclose(gf[k], gp[k], rtol=0, atol=2e-4 * scale, err_msg=str(k))
+
+
 # --------------------------------------------------------------------------- gradients
 
 

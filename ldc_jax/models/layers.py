@@ -20,6 +20,7 @@ import numpy as np
 from flax import nnx
 
 from ldc_jax import ops
+from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad
 
 Dtype = Any
 
@@ -91,10 +92,12 @@ class Conv(nnx.Module):
         self.stride = stride
         self.padding = kernel_size // 2 if padding is None else padding
         self.dtype = dtype
+        self.conv_impl = "xla"  # or "fast_wgrad" (LDCNetConfig.conv_impl sets it on every Conv)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         dtype = self.dtype or x.dtype
-        y = ops.conv2d(x.astype(dtype), self.kernel[...], stride=self.stride, padding=self.padding)
+        conv = ops.conv2d if self.conv_impl == "xla" else conv2d_fast_wgrad
+        y = conv(x.astype(dtype), self.kernel[...], stride=self.stride, padding=self.padding)
         if self.bias is not None:
             y = y + self.bias[...].astype(dtype)
         return y

@@ -48,6 +48,9 @@ class LDCNetConfig:
         or ``"pad"`` (edge-pad, run, crop back).
       use_scan: run the enhancer stages under ``lax.scan`` instead of unrolled.
       dtype: compute dtype (``"float32"``, ``"bfloat16"``); param_dtype: storage.
+      conv_impl: the plain layers' convolution: ``"xla"`` (``ops.conv2d``) or
+        ``"fast_wgrad"`` (``ops.conv_vjp.conv2d_fast_wgrad``: the same numbers,
+        its weight gradient computed as blocked matrix products, faster on XLA:CPU).
     """
 
     variant: Variant = "official"
@@ -63,6 +66,7 @@ class LDCNetConfig:
     use_scan: bool = False
     dtype: str = "float32"
     param_dtype: str = "float32"
+    conv_impl: Literal["xla", "fast_wgrad"] = "xla"
 
     def __post_init__(self):
         if self.variant not in ("official", "paper"):
@@ -75,6 +79,8 @@ class LDCNetConfig:
             raise ValueError(f"first_stride must be 1 or 2, got {self.first_stride}")
         if self.size_policy not in ("error", "pad"):
             raise ValueError(f"size_policy must be 'error' or 'pad', got {self.size_policy!r}")
+        if self.conv_impl not in ("xla", "fast_wgrad"):
+            raise ValueError(f"conv_impl must be 'xla' or 'fast_wgrad', got {self.conv_impl!r}")
         for name in ("dtype", "param_dtype"):
             if getattr(self, name) not in _DTYPES:
                 raise ValueError(f"{name} must be one of {sorted(_DTYPES)}, got {getattr(self, name)!r}")
@@ -185,6 +191,8 @@ class LDCNet(nnx.Module):
         self.dec1 = ConvBN(w1, 2 * bc, 3, use_bias=True, **kw)
         self.refine = BasicBlock(2 * bc, 2 * bc, final_relu=False, **kw)
         self.out_conv = Conv(2 * bc, 1, 3, use_bias=True, **kw)
+        if cfg.conv_impl != "xla":
+            self.set_attributes(conv_impl=cfg.conv_impl, raise_if_not_found=False)
 
     def _check_inputs(self, rgb: jax.Array, gray: jax.Array, sparse: jax.Array) -> None:
         for name, a, c in (("rgb", rgb, 3), ("gray", gray, 1), ("sparse", sparse, 1)):

@@ -20,9 +20,14 @@ contraction axis and a 64x64 output runs at ~35-50 GFLOP/s here, and stacking
 every tap of the whole image writes and reads kh*kw copies of the input.
 What is fast is im2col *in blocks*: a ``lax.scan`` over blocks of a few output
 rows (``_CHUNK_BYTES`` of stacked taps, about one 640-pixel row at 64
-channels), each block building its (rows*Wo, kh*kw*C_in) tap matrix in cache
-and adding ``g_block^T @ taps`` (C_out, kh*kw*C_in) to a float32 accumulator.
-See ``benchmarks/conv_weight_grad.py`` for the measured speed-ups.
+channels), each block gathering its (rows*Wo, kh*kw*C_in) tap matrix (one
+gather with constant indices) while it fits in cache and adding
+``g_block^T @ taps`` (C_out, kh*kw*C_in) to a float32 accumulator. Memory: one
+padded copy of x (plus a zero-padded copy of g when the blocks do not divide
+the output evenly) and one block of taps, about ``_CHUNK_BYTES``; XLA's own
+weight gradient also copies x and g (transposed). See
+``benchmarks/conv_weight_grad.py`` for the measured speed-ups; the numbers
+above were measured on a shared 2-core machine.
 """
 
 from __future__ import annotations
@@ -128,9 +133,8 @@ def _weight_grad(
         xb = lax.dynamic_slice(xp, (b * imgs, r * rows * sh, z, z), (imgs, span_h, wp, cin))
         gb = lax.dynamic_slice(g, (b * imgs, r * rows, z, z), (imgs, rows, wo, cout))
         if taps == 1:
-            cols = lax.slice(
-                xb, (0, 0, 0, 0), (imgs, (rows - 1) * sh + 1, (wo - 1) * sw + 1, cin), (1, sh, sw, 1)
-            )
+            limit = (imgs, (rows - 1) * sh + 1, (wo - 1) * sw + 1, cin)
+            cols = lax.slice(xb, (0, 0, 0, 0), limit, (1, sh, sw, 1))
         else:
             # One gather with constant indices: (imgs, rows, wo, kh, kw, C_in). As
             # kh*kw strided slices and a concatenate it runs as fast but compiles
