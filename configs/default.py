@@ -13,9 +13,10 @@ def get_config() -> ml_collections.ConfigDict:
     c.seed = 0
 
     c.data = ml_collections.ConfigDict()
-    c.data.name = "synthetic"  # synthetic | kitti | kitti_like | carla | robotcar | list
+    c.data.name = "synthetic"  # synthetic | kitti | kitti_like | carla | robotcar | list | tfds
     c.data.root = ""
     c.data.seed = -1  # synthetic scenes' seed; -1: the run's seed
+    c.data.tfds_config = ""  # tfds: the config name given to ldc_jax.data.tfds_builder (default: synthetic)
     c.data.train_size = 2000  # synthetic: samples in the train split
     c.data.test_size = 100
     c.data.height = 320  # synthetic render size

@@ -49,13 +49,22 @@ of ``<root>/<split>.txt``, ``<root>/carla_<split>.txt``,
 "train" / "test"). Names are the stamps (``<stamp>``), as released.
 
 ``RobotCarNightDC(root, split)`` (``"robotcar"``, scale 256 — an assumption:
-the released code has no RobotCar loader, only its timestamp lists): a list
-of timestamps, one a line (``list_file`` or the first of ``<root>/<split>.txt``,
+the released code has no RobotCar loader, only its timestamp lists, and the
+RobotCar-Night-DC files themselves are not published): a list of timestamps,
+one a line (``list_file`` or the first of ``<root>/<split>.txt``,
 ``<root>/robotcar_<split>.txt``, ``<root>/carla_datalist/robotcar_<split>.txt``),
 each giving ``<root>/rgb/<stamp>.png``, ``<root>/sparse/<stamp>.png`` and
 ``<root>/gt/<stamp>.png``; the three templates are arguments
 (``rgb_template="rgb/{stamp}.png"`` etc., relative to ``<root>`` unless
-absolute; ``{split}`` may appear too).
+absolute; ``{split}`` may appear too). The released lists are the
+RobotCar-Night split of RNW (w2kun/RNW ``split_files/robotcar/2014-12-16-18-44-24/``,
+also STEPS'): the 411 test stamps are its test split, the 10,290 train lines
+a subset of its train split, in its format ``<stamp> <chunk>`` (the chunk is
+ignored); ``robotcar_train_video.txt`` (split ``"train_video"``) also has its
+``-----`` chunk separators, which are skipped. RNW's own layout
+(``<seq>/rgb/<stamp>.png``, ground truth ``<seq>/depth/<stamp>.npy``) has no
+sparse input, so it is not a RobotCar-Night-DC layout (the paper's 576x320
+is half of the 1152x640 centre crop STEPS takes of the 1280x960 images).
 
 ``ListDataset(list_file, root)`` (``"list"``: ``<root>/<split>.txt``, scale
 256): one ``rgb sparse gt`` triple of paths a line, whitespace-separated,
@@ -442,6 +451,8 @@ class RobotCarNightDC(PairedDepthDataset):
         samples = []
         for _, line in _read_lines(lf):
             stamp = line.split()[0]
+            if set(stamp) == {"-"}:  # a chunk separator of the RNW-format lists
+                continue
             if stamp.lower().endswith(".png"):
                 stamp = stamp[:-4]
             try:

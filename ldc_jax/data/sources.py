@@ -24,6 +24,10 @@ def make_source(data_cfg: Any, split: str, *, seed: int = 0) -> Source:
         seed = seed if data_seed is None or data_seed < 0 else data_seed
         num = data_cfg.train_size if split == "train" else data_cfg.test_size
         return synthetic.SyntheticNightSource(num, seed, split, cfg)
+    if name == "tfds":  # packed by python -m ldc_jax.data.tfds_builder; root = its --out
+        from ldc_jax.data.tfds_builder import open_tfds
+
+        return open_tfds(data_cfg.root, split, config_name=data_cfg.get("tfds_config", "") or "synthetic")
     try:
         from ldc_jax.data import readers
     except ImportError as e:
