@@ -1,0 +1,206 @@
+"""XLA's own convolution weight gradient against ``conv2d_fast_wgrad``'s (issue #10).
+
+    python benchmarks/conv_weight_grad.py [--runs 5] [--dtype float32] [--cases 3x3-64,1x1-64]
+        [--chunk-bytes N] [--out results.json]
+
+For every case (one convolution, NHWC x HWIO) four jitted functions are timed:
+
+- ``xla wgrad``: ``jax.vjp`` of ``ops.conv2d`` with respect to the kernel only;
+- ``fast wgrad``: the same for ``conv2d_fast_wgrad`` (its unused input
+  gradient is dead code under ``jit``);
+- ``xla step`` / ``fast step``: forward plus both gradients (``jax.vjp`` in x
+  and w, then the pullback), i.e. what a training step spends on the layer.
+
+Each is compiled first, called once to warm up, then the four are called in
+turn ``--runs`` times (interleaved, so that load from other processes falls on
+all of them alike); median and min of the wall times, each ended by
+``block_until_ready``. FLOPs: 2 per multiply-add; a weight gradient is
+``2 N Ho Wo kh kw C_in C_out``, as is the forward and the input gradient, so a
+step counts three times that. The two weight gradients are compared (max
+relative difference) as a check that the timed code computes the same thing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from ldc_jax import ops  # noqa: E402
+from ldc_jax.ops import conv_vjp  # noqa: E402
+from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad  # noqa: E402
+
+# name: (batch, height, width, C_in, C_out, kernel, stride)
+CASES = {
+    "3x3-64": (1, 320, 640, 64, 64, 3, 1),
+    "3x3-128": (1, 160, 320, 128, 128, 3, 1),
+    "3x3-16": (1, 320, 640, 16, 16, 3, 1),
+    "3x3-256-small": (1, 40, 80, 256, 256, 3, 1),
+    "3x3-64-s2": (1, 320, 640, 64, 128, 3, 2),
+    "5x5-64": (1, 160, 320, 64, 64, 5, 1),
+    "1x1-64": (1, 320, 640, 64, 64, 1, 1),
+    "1x1-64-s2": (1, 320, 640, 64, 128, 1, 2),
+}
+
+FUNCTIONS = ("xla_wgrad", "fast_wgrad", "xla_step", "fast_step")
+
+
+def _functions(stride: int):
+    def wgrad(conv):
+        def f(x, w, g):
+            return jax.vjp(lambda w: conv(x, w, stride=stride), w)[1](g)[0]
+
+        return jax.jit(f)
+
+    def step(conv):
+        def f(x, w, g):
+            y, pullback = jax.vjp(lambda x, w: conv(x, w, stride=stride), x, w)
+            return (y, *pullback(g))
+
+        return jax.jit(f)
+
+    return {
+        "xla_wgrad": wgrad(ops.conv2d),
+        "fast_wgrad": wgrad(conv2d_fast_wgrad),
+        "xla_step": step(ops.conv2d),
+        "fast_step": step(conv2d_fast_wgrad),
+    }
+
+
+def run_case(name: str, spec, dtype, runs: int, seed: int = 0) -> dict:
+    n, h, w, cin, cout, k, stride = spec
+    r = np.random.default_rng(seed)
+    x = jnp.asarray(r.standard_normal((n, h, w, cin)), dtype)
+    kern = jnp.asarray(r.standard_normal((k, k, cin, cout)) / np.sqrt(k * k * cin), jnp.float32)
+    y_shape = jax.eval_shape(lambda x, k: ops.conv2d(x, k, stride=stride), x, kern).shape
+    g = jnp.asarray(r.standard_normal(y_shape), dtype)
+    _, ho, wo, _ = y_shape
+    flops = 2 * n * ho * wo * k * k * cin * cout
+
+    compiled, compile_s = {}, {}
+    for key, fn in _functions(stride).items():
+        t0 = time.perf_counter()
+        compiled[key] = fn.lower(x, kern, g).compile()
+        compile_s[key] = time.perf_counter() - t0
+    outs = {key: jax.block_until_ready(c(x, kern, g)) for key, c in compiled.items()}  # warm-up
+    a, b = np.asarray(outs["fast_wgrad"], np.float64), np.asarray(outs["xla_wgrad"], np.float64)
+    wgrad_rel_diff = float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+    times = {key: [] for key in compiled}
+    for _ in range(runs):
+        for key, c in compiled.items():
+            start = time.perf_counter()
+            jax.block_until_ready(c(x, kern, g))
+            times[key].append(time.perf_counter() - start)
+
+    result = {
+        "name": name,
+        "shape": {"batch": n, "height": h, "width": w, "c_in": cin, "c_out": cout,
+                  "kernel": k, "stride": stride, "out_height": ho, "out_width": wo},
+        "wgrad_gflop": flops / 1e9,
+        "wgrad_max_rel_diff": wgrad_rel_diff,
+    }
+    for key in compiled:
+        med = statistics.median(times[key])
+        key_flops = flops if key.endswith("wgrad") else 3 * flops
+        result[key] = {
+            "compile_s": compile_s[key],
+            "median_ms": 1e3 * med,
+            "min_ms": 1e3 * min(times[key]),
+            "gflops": key_flops / med / 1e9,
+            "runs": runs,
+        }
+    result["wgrad_speedup"] = result["xla_wgrad"]["median_ms"] / result["fast_wgrad"]["median_ms"]
+    result["step_speedup"] = result["xla_step"]["median_ms"] / result["fast_step"]["median_ms"]
+    return result
+
+
+def benchmark(args) -> dict:
+    if args.chunk_bytes is not None:
+        conv_vjp._CHUNK_BYTES = args.chunk_bytes
+    names = list(CASES) if args.cases is None else args.cases.split(",")
+    unknown = [c for c in names if c not in CASES]
+    if unknown:
+        raise SystemExit(f"unknown cases {unknown}; choose from {sorted(CASES)}")
+    results = {
+        "dtype": args.dtype,
+        "runs": args.runs,
+        "chunk_bytes": conv_vjp._CHUNK_BYTES,
+        "device": str(jax.devices()[0].device_kind),
+        "platform": jax.default_backend(),
+        "jax": jax.__version__,
+        "host": platform.node(),
+        "machine": platform.machine(),
+        "processor": platform.processor(),
+        "python": platform.python_version(),
+        "cpu_count": os.cpu_count(),
+        "loadavg_start": os.getloadavg(),
+        "cases": [],
+    }
+    for name in names:
+        case = run_case(name, CASES[name], jnp.dtype(args.dtype), args.runs, args.seed)
+        results["cases"].append(case)
+        print(f"  done {name}", file=sys.stderr, flush=True)
+    results["loadavg_end"] = os.getloadavg()
+    return results
+
+
+def markdown(results: dict) -> str:
+    lines = [
+        f"conv weight gradient, {results['dtype']}, {results['platform']} ({results['device']}, "
+        f"{results['cpu_count']} CPUs), jax {results['jax']}, median of {results['runs']} runs, "
+        f"load average {results['loadavg_start'][0]:.1f} -> {results['loadavg_end'][0]:.1f}",
+        "",
+        "| case | N H W | Cin->Cout | k | s | xla wgrad ms (GF/s) | fast wgrad ms (GF/s) | "
+        "wgrad speedup | xla step ms | fast step ms | step speedup | max rel diff |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for c in results["cases"]:
+        s = c["shape"]
+        lines.append(
+            f"| {c['name']} | {s['batch']} {s['height']} {s['width']} | "
+            f"{s['c_in']}->{s['c_out']} | {s['kernel']} | {s['stride']} | "
+            f"{c['xla_wgrad']['median_ms']:.1f} ({c['xla_wgrad']['gflops']:.0f}) | "
+            f"{c['fast_wgrad']['median_ms']:.1f} ({c['fast_wgrad']['gflops']:.0f}) | "
+            f"{c['wgrad_speedup']:.2f}x | {c['xla_step']['median_ms']:.1f} | "
+            f"{c['fast_step']['median_ms']:.1f} | {c['step_speedup']:.2f}x | "
+            f"{c['wgrad_max_rel_diff']:.1e} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--dtype", default="float32", choices=["float32", "bfloat16"])
+    parser.add_argument(
+        "--cases", default=None, help=f"comma-separated subset of {','.join(CASES)}"
+    )
+    parser.add_argument("--chunk-bytes", type=int, default=None,
+                        help="override conv_vjp._CHUNK_BYTES (size of one im2col block)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
+    args = parser.parse_args(argv)
+    results = benchmark(args)
+    print(markdown(results))
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(results, indent=2, default=str) + "\n")
+        print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
