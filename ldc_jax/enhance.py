@@ -287,7 +287,11 @@ def _train_main(argv: Sequence[str]) -> int:
         return 2
     from ldc_jax.enhance_train import train
 
-    train(fv.config, fv.workdir)
+    try:
+        train(fv.config, fv.workdir)
+    except EnhanceError as e:  # an unusable image folder: one line naming it, no traceback
+        print(f"python -m ldc_jax.enhance train: error: {e}", file=sys.stderr)
+        return 1
     return 0
 
 

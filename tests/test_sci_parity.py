@@ -207,3 +207,6 @@ def test_cli_errors(tmp_path):
     res = _cli("train", "--config", "configs/enhance_sci.py")
     assert res.returncode == 2
     assert "--workdir is required" in res.stderr
+    res = _cli("train", "--config", "configs/enhance_sci.py", "--workdir", str(tmp_path / "w"),
+               "--config.data.name=folder", f"--config.data.root={empty}")
+    assert res.returncode == 1 and "holds no images" in res.stderr and "Traceback" not in res.stderr
