@@ -20,6 +20,7 @@ import numpy as np
 from flax import nnx
 
 from ldc_jax import ops
+from ldc_jax.ops.conv_fast import conv_transpose2d_fast_wgrad
 from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad
 
 Dtype = Any
@@ -123,15 +124,20 @@ class ConvTranspose(nnx.Module):
         self.kernel = nnx.Param(torch_default_init(rngs.params(), shape, param_dtype))
         self.stride, self.padding, self.output_padding = stride, padding, output_padding
         self.dtype = dtype
+        self.conv_impl = "xla"  # "fast_wgrad": blocked-matmul kernel gradient (LDCNetConfig.conv_impl)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         dtype = self.dtype or x.dtype
-        return ops.conv_transpose2d(
+        # Always the custom VJP: ``jax.vjp`` of ``ops.conv_transpose2d`` gives a reversed,
+        # base-dilated kernel-gradient convolution that XLA:CPU runs in its generic loop
+        # (30 s for one decoder layer at 320 x 640; see ldc_jax/ops/conv_fast.py).
+        return conv_transpose2d_fast_wgrad(
             x.astype(dtype),
             self.kernel[...],
             stride=self.stride,
             padding=self.padding,
             output_padding=self.output_padding,
+            wgrad="blocked" if self.conv_impl == "fast_wgrad" else "xla",
         )
 
 

@@ -8,6 +8,7 @@ the lower-right one.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Literal
 
 import jax
@@ -83,6 +84,7 @@ def iaicd(
     *,
     centre_on: CentreOn = "input",
     pad: BorderMode = "reflect",
+    conv: Callable[[jax.Array, jax.Array], jax.Array] = conv2d,
 ) -> jax.Array:
     """Illumination-affinitive intra-convolution differencing (paper Eq. 8), stride 1.
 
@@ -105,6 +107,8 @@ def iaicd(
       theta: scalar weight of the differencing term.
       centre_on: ``"input"`` or ``"output"``.
       pad: border handling of the neighbourhood.
+      conv: the SAME, stride-1 convolution used for both terms (``conv2d``, or
+        ``ops.conv_vjp.conv2d_fast_wgrad`` for its faster weight gradient on a CPU).
 
     Returns:
       (N, H, W, C_out) in the dtype of ``x``.
@@ -115,12 +119,12 @@ def iaicd(
     kd = window_sum(w)
     if centre_on == "input":
         centre = neighbour_centre(x, affinity, pad=pad)
-        return conv2d(x, w) - theta * conv2d(centre, kd)
+        return conv(x, w) - theta * conv(centre, kd)
     if centre_on == "output":
         if w.shape[2] != w.shape[3]:
             raise ValueError(
                 f"centre_on='output' needs C_in == C_out, got w of shape {tuple(w.shape)}"
             )
-        out = conv2d(x, w)
-        return out - theta * conv2d(neighbour_centre(out, affinity, pad=pad), kd)
+        out = conv(x, w)
+        return out - theta * conv(neighbour_centre(out, affinity, pad=pad), kd)
     raise ValueError(f"centre_on must be 'input' or 'output', got {centre_on!r}")

@@ -147,7 +147,8 @@ def conv_transpose2d_subpixel(
     y = lax.conv_general_dilated(
         xp, k2, window_strides=(1, 1), padding="VALID", dimension_numbers=_DIMENSION_NUMBERS
     )  # (N, mh, mw, s*s*C_out)
-    y = y.reshape(n, mh, mw, s, s, cout).transpose(0, 1, 3, 2, 4, 5).reshape(n, mh * s, mw * s, cout)
+    y = y.reshape(n, mh, mw, s, s, cout).transpose(0, 1, 3, 2, 4, 5)
+    y = y.reshape(n, mh * s, mw * s, cout)
     if (mh * s, mw * s) != (ho, wo):
         y = y[:, :ho, :wo]
     return y
@@ -201,9 +202,16 @@ def _fast_wgrad_fwd(x, w, stride, padding, output_padding, method):
 
 def _fast_wgrad_bwd(stride, padding, output_padding, method, res, g):
     x, w = res
-    fwd = lambda x_: _conv_transpose2d(x_, w, stride=stride, padding=padding, output_padding=output_padding)
+
+    def fwd(x_):
+        return _conv_transpose2d(
+            x_, w, stride=stride, padding=padding, output_padding=output_padding
+        )
+
     (dx,) = jax.linear_transpose(fwd, x)(g)
-    dw = _transpose_weight_grad(x, g.astype(x.dtype), tuple(w.shape[:2]), stride, padding, w.dtype, method)
+    dw = _transpose_weight_grad(
+        x, g.astype(x.dtype), tuple(w.shape[:2]), stride, padding, w.dtype, method
+    )
     return dx, dw
 
 
