@@ -333,4 +333,8 @@ __all__ = [
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run the importable module's main: the data pipeline raises ldc_jax.enhance.EnhanceError,
+    # which is not this __main__ copy's class.
+    from ldc_jax.enhance import main as _main
+
+    sys.exit(_main())
