@@ -134,6 +134,12 @@ def validation_curve(run_dir: Path, final_step: int | None = None) -> list[tuple
     return sorted(set(curve))
 
 
+def _exported_step(run_dir: Path) -> int | None:
+    """The step of the run's exported model (epoch-based runs have no fixed step count)."""
+    meta = run_dir / "model" / "ldc_jax.json"
+    return json.loads(meta.read_text()).get("step") if meta.exists() else None
+
+
 def _count_params(config: Any) -> int:
     from ldc_jax.models.ldcnet import count_params
     from ldc_jax.train_lib import model_config
@@ -161,7 +167,7 @@ def summarise(rows: Sequence[Row], seeds: Sequence[int], runs_dir: Path, params:
                 continue
             per_seed[seed] = {
                 "metrics": {m: final["per_image_mean"][m] for m in METRICS},
-                "curve": validation_curve(run_dir, total_steps),
+                "curve": validation_curve(run_dir, total_steps or _exported_step(run_dir)),
             }
         stats = {m: mean_std([s["metrics"][m] for s in per_seed.values()]) for m in METRICS} if per_seed else {}
         out.setdefault(row.suite, {})[row.label] = {
