@@ -1,19 +1,17 @@
 """Forward vs forward+backward time of every part of LDCNet's train step (issue #10).
 
     python benchmarks/backward_profile.py [--height 96 --width 192] [--bc 16] [--batch 1]
-        [--conv-transpose xla|fast_wgrad|fast_wgrad_xla|subpixel] [--conv-impl xla|fast_wgrad]
-        [--iaicd-conv xla|fast_wgrad]
+        [--conv-transpose model|xla|fast_wgrad|fast_wgrad_xla|subpixel] [--conv-impl xla|fast_wgrad]
         [--components all|whole,enhancer,...] [--runs 3] [--trace] [--top 15] [--out r.json]
 
-Examples (2-core CPU, under load; each ~2-4 min at 96x192, bc=16)::
+Examples (2-core CPU; the README's full-size table is these at --height 320 --width 640)::
 
-    # the table as the code stands (XLA's transposed-convolution gradient)
-    nice -n 15 python benchmarks/backward_profile.py --height 96 --width 192 --trace
-    # with the fix: transposed convolutions' kernel gradient as blocked matmuls
-    nice -n 15 python benchmarks/backward_profile.py --height 96 --width 192 --trace \\
-        --conv-transpose fast_wgrad
-    # also the plain convolutions' custom weight gradient (LDCNetConfig.conv_impl)
-    ... --conv-transpose fast_wgrad --conv-impl fast_wgrad
+    # the model as it stands (ConvTranspose through conv_transpose2d_fast_wgrad, XLA kernel gradient)
+    python benchmarks/backward_profile.py --height 96 --width 192 --trace
+    # before the fix: XLA's own gradient of ops.conv_transpose2d
+    python benchmarks/backward_profile.py --height 96 --width 192 --conv-transpose xla
+    # plain and IAICD convolutions with the custom weight gradient (LDCNetConfig.conv_impl)
+    python benchmarks/backward_profile.py --height 96 --width 192 --conv-impl fast_wgrad
 
 Components: the model is run once (train mode, jitted) recording the real
 input of every part (``record``, which mirrors ``LDCNet._forward`` and is
@@ -50,16 +48,14 @@ slowest ops. Times there are summed over XLA's threads; control-flow ops
 (``while``: the scans of the custom weight gradients) are left out, the ops
 inside them counted instead.
 
-``--conv-transpose`` replaces ``layers.ConvTranspose``'s operator in this
-process only (no file is changed): ``xla`` (``ops.conv_transpose2d``, as
-shipped), ``fast_wgrad`` (``ops.conv_fast.conv_transpose2d_fast_wgrad``,
-blocked-matmul kernel gradient), ``fast_wgrad_xla`` (the same custom VJP, its
-kernel gradient via XLA's ordinary strided-convolution transpose) or
+``--conv-transpose`` other than ``model`` replaces ``layers.ConvTranspose``'s
+operator in this process only (no file is changed): ``xla``
+(``ops.conv_transpose2d`` with JAX's own gradient, the code before the fix),
+``fast_wgrad`` / ``fast_wgrad_xla`` (``ops.conv_fast.conv_transpose2d_fast_wgrad``
+with a blocked-matmul / XLA strided-convolution kernel gradient) or
 ``subpixel`` (``conv_transpose2d_subpixel``). ``--conv-impl`` is
-``LDCNetConfig.conv_impl`` (every plain ``Conv`` layer). ``--iaicd-conv
-fast_wgrad`` also makes ``ops.iaicd`` (which calls ``conv2d`` itself with the
-fusion's kernel, outside any ``Conv`` layer, so ``conv_impl`` does not reach
-it) use ``conv2d_fast_wgrad``, again in this process only.
+``LDCNetConfig.conv_impl`` (every plain ``Conv`` layer, the IAICD convolutions,
+and the transposed convolutions' kernel gradient).
 """
 
 from __future__ import annotations
@@ -94,8 +90,7 @@ from ldc_jax import ops  # noqa: E402
 from ldc_jax.losses import ldcnet_loss  # noqa: E402
 from ldc_jax.models import layers  # noqa: E402
 from ldc_jax.models.ldcnet import LDCNet, preset  # noqa: E402
-from ldc_jax.ops import centre, conv_fast  # noqa: E402
-from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad  # noqa: E402
+from ldc_jax.ops import conv_fast  # noqa: E402
 
 CONV_TRANSPOSE = {
     "xla": ops.conv_transpose2d,
@@ -111,7 +106,10 @@ COMPONENTS = (
 
 
 def patch_conv_transpose(kind: str) -> None:
-    """Make every ``layers.ConvTranspose`` in this process call ``CONV_TRANSPOSE[kind]``."""
+    """Make every ``layers.ConvTranspose`` in this process call ``CONV_TRANSPOSE[kind]``
+    (``"model"``: leave the layer as it is)."""
+    if kind == "model":
+        return
     fn = CONV_TRANSPOSE[kind]
 
     def call(self, x):
@@ -392,8 +390,6 @@ def trace_ops(compiled, args, top: int) -> dict:
 
 def run(args) -> dict:
     patch_conv_transpose(args.conv_transpose)
-    if args.iaicd_conv == "fast_wgrad":
-        centre.conv2d = conv2d_fast_wgrad  # the name ops.iaicd calls
     cfg = preset("official", bc=args.bc, conv_impl=args.conv_impl)
     model = LDCNet(cfg, rngs=nnx.Rngs(args.seed))
     model.train()
@@ -414,7 +410,6 @@ def run(args) -> dict:
     results: dict[str, Any] = {
         "setting": {"height": args.height, "width": args.width, "batch": args.batch, "bc": args.bc,
                     "conv_transpose": args.conv_transpose, "conv_impl": args.conv_impl,
-                    "iaicd_conv": args.iaicd_conv,
                     "runs": args.runs, "dtype": "float32"},
         "env": {"host": platform.node(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
                 "backend": jax.default_backend(), "loadavg_start": os.getloadavg(),
@@ -451,8 +446,7 @@ def markdown(results: dict) -> str:
     s = results["setting"]
     lines = [
         f"LDCNet official bc={s['bc']} {s['batch']}x{s['height']}x{s['width']} float32, "
-        f"conv_transpose={s['conv_transpose']} conv_impl={s['conv_impl']} "
-        f"iaicd_conv={s['iaicd_conv']}, "
+        f"conv_transpose={s['conv_transpose']} conv_impl={s['conv_impl']}, "
         f"{results['env']['backend']} ({results['env']['cpu_count']} cores), load "
         f"{results['env']['loadavg_start'][0]:.1f} -> {results['env']['loadavg_end'][0]:.1f}; "
         f"min of {s['runs']} runs",
@@ -498,9 +492,8 @@ def main(argv=None) -> None:
     p.add_argument("--width", type=int, default=192)
     p.add_argument("--batch", type=int, default=1)
     p.add_argument("--bc", type=int, default=16)
-    p.add_argument("--conv-transpose", default="xla", choices=sorted(CONV_TRANSPOSE))
+    p.add_argument("--conv-transpose", default="model", choices=["model", *sorted(CONV_TRANSPOSE)])
     p.add_argument("--conv-impl", default="xla", choices=["xla", "fast_wgrad"])
-    p.add_argument("--iaicd-conv", default="xla", choices=["xla", "fast_wgrad"])
     p.add_argument("--components", default="all",
                    help=f"comma-separated subset of {','.join(COMPONENTS)}")
     p.add_argument("--runs", type=int, default=3)

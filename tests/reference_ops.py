@@ -113,3 +113,17 @@ def conv_transpose_loops(x, w, stride=2, padding=1, output_padding=1):
                     if 0 <= yy < ho and 0 <= xx < wo:
                         y[:, yy, xx, :] += x[:, i, j, :] @ w[ty, tx]
     return y
+
+
+def max_rel(a, b) -> float:
+    """max |a - b| / max |b| in float64."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-30))
+
+
+def assert_close(got, want, tol: float, what: str) -> None:
+    """Same shape and dtype, and ``max_rel(got, want) <= tol``."""
+    assert got.shape == want.shape, (what, got.shape, want.shape)
+    assert got.dtype == want.dtype, (what, got.dtype, want.dtype)
+    err = max_rel(got, want)
+    assert err <= tol, f"{what}: max relative error {err:.3g} > {tol:.1g}"

@@ -11,6 +11,7 @@ import pytest
 from jax.test_util import check_grads
 
 from ldc_jax import ops
+from tests.reference_ops import assert_close
 from ldc_jax.ops import conv_vjp
 from ldc_jax.ops.conv_fast import conv_transpose2d_fast_wgrad, conv_transpose2d_subpixel
 
@@ -36,18 +37,6 @@ GRID = [
     (1, 2, 0, 1, 3, 3),
     (3, 2, 2, 1, 7, 5),
 ]
-
-
-def _max_rel(a, b):
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-30))
-
-
-def _assert_close(got, want, tol, what):
-    assert got.shape == want.shape, (what, got.shape, want.shape)
-    assert got.dtype == want.dtype, (what, got.dtype, want.dtype)
-    err = _max_rel(got, want)
-    assert err <= tol, f"{what}: max relative error {err:.3g} > {tol:.1g}"
 
 
 def _vjp(fn, x, k, g, **kw):
@@ -87,7 +76,7 @@ def test_matches_conv_transpose2d_float64(
         want = _vjp(ops.conv_transpose2d, x, kern, g, **kw)
         got = _vjp(IMPLS[impl], x, kern, g, **kw)
         for name, a, b in zip(("y", "dx", "dw"), got, want):
-            _assert_close(a, b, F64_TOL, name)
+            assert_close(a, b, F64_TOL, name)
 
 
 @pytest.mark.parametrize("impl", sorted(IMPLS))
@@ -99,7 +88,7 @@ def test_decoder_shape_float32(impl):
     got = _vjp(IMPLS[impl], x, kern, g)
     assert got[0].shape == (2, 24, 40, 8)
     for name, a, b in zip(("y", "dx", "dw"), got, want):
-        _assert_close(a, b, F32_RTOL, name)
+        assert_close(a, b, F32_RTOL, name)
 
 
 @pytest.mark.parametrize("impl", sorted(IMPLS))
@@ -139,10 +128,10 @@ def test_vmap_and_eager(impl):
     ref = jax.jit(jax.vmap(jax.grad(loss(ops.conv_transpose2d), (0, 1)), (0, None)))(x, k)
     got = jax.jit(jax.vmap(jax.grad(loss(IMPLS[impl]), (0, 1)), (0, None)))(x, k)
     for a, b in zip(got, ref):
-        _assert_close(a, b, F32_RTOL, "vmap of grad")
+        assert_close(a, b, F32_RTOL, "vmap of grad")
     eager = jax.grad(loss(IMPLS[impl]), (0, 1))(x[0], k)
     for a, b in zip(eager, jax.jit(jax.grad(loss(ops.conv_transpose2d), (0, 1)))(x[0], k)):
-        _assert_close(a, b, F32_RTOL, "eager grad")
+        assert_close(a, b, F32_RTOL, "eager grad")
 
 
 @pytest.mark.parametrize("impl", sorted(IMPLS))
@@ -155,7 +144,7 @@ def test_bfloat16_dtypes(impl, w_dtype):
     want = _vjp(ops.conv_transpose2d, x, k, g)
     got = _vjp(IMPLS[impl], x, k, g)
     for name, a, b in zip(("y", "dx", "dw"), got, want):
-        _assert_close(a, b, 5e-2, name)
+        assert_close(a, b, 5e-2, name)
 
 
 @pytest.mark.parametrize("impl", sorted(IMPLS))

@@ -11,6 +11,7 @@ import pytest
 from jax.test_util import check_grads
 
 from ldc_jax import ops
+from tests.reference_ops import assert_close, max_rel
 from ldc_jax.ops import conv_vjp
 from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad
 
@@ -42,18 +43,6 @@ def _fast_vjp(x, k, g, **conv_kw):
     return run(x, k, g)
 
 
-def _max_rel(a, b):
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-30))
-
-
-def _assert_close(got, want, tol, what):
-    assert got.shape == want.shape, (what, got.shape, want.shape)
-    assert got.dtype == want.dtype, (what, got.dtype, want.dtype)
-    err = _max_rel(got, want)
-    assert err <= tol, f"{what}: max relative error {err:.3g} > {tol:.1g}"
-
-
 # Odd and even sizes alternate over the grid; all large enough for VALID 7x7 at dilation 2.
 _SIZES = [(13, 15), (14, 16), (15, 14), (16, 13)]
 # (1x1 kernels ignore dilation, so their dilation-2 cases are left out.)
@@ -81,7 +70,7 @@ def test_matches_conv2d_float64(k, stride, dilation, padding, many_blocks):
         )
         got = _fast_vjp(x, kern, g, **kw)
         for name, a, b in zip(("y", "dx", "dw"), got, want):
-            _assert_close(a, b, F64_TOL, name)
+            assert_close(a, b, F64_TOL, name)
 
 
 @pytest.mark.parametrize(
@@ -109,7 +98,7 @@ def test_matches_conv2d_float32(kernel, stride, dilation, padding, h, w, blocks,
     )
     got = _fast_vjp(x, kern, g, **kw)
     for name, a, b in zip(("y", "dx", "dw"), got, want):
-        _assert_close(a, b, F32_RTOL, name)
+        assert_close(a, b, F32_RTOL, name)
 
 
 @pytest.mark.parametrize("n,h", [(3, 7), (5, 4)])
@@ -129,7 +118,7 @@ def test_block_sizes_and_ragged_ends(n, h, chunk_rows):
                 chunk_bytes=chunk_rows * row_bytes,
             )
         )(x, g)
-        _assert_close(got, want, F64_TOL, "dw")
+        assert_close(got, want, F64_TOL, "dw")
 
 
 def test_check_grads_float64(many_blocks):
@@ -167,7 +156,7 @@ def test_eager():
     ref = lambda x, k: jnp.sum(jnp.sin(ops.conv2d(x, k, stride=2)))  # noqa: E731
     fast = lambda x, k: jnp.sum(jnp.sin(conv2d_fast_wgrad(x, k, stride=2)))  # noqa: E731
     for a, b in zip(jax.grad(fast, (0, 1))(x, k), jax.jit(jax.grad(ref, (0, 1)))(x, k)):
-        _assert_close(a, b, F32_RTOL, "eager grad")
+        assert_close(a, b, F32_RTOL, "eager grad")
 
 
 @pytest.mark.parametrize("case", ["shared kernel", "batched kernel", "grad of vmap"])
@@ -192,7 +181,7 @@ def test_vmap(case, many_blocks):
     ref, args = transform(ops.conv2d)
     fast, _ = transform(conv2d_fast_wgrad)
     for a, b in zip(fast(*args), ref(*args)):
-        _assert_close(a, b, F32_RTOL, case)
+        assert_close(a, b, F32_RTOL, case)
 
 
 @pytest.mark.parametrize("w_dtype", [jnp.float32, jnp.bfloat16])
@@ -212,10 +201,10 @@ def test_bfloat16_smoke(w_dtype):
         k.astype(jnp.bfloat16).astype(jnp.float32),
     )
     dx_ref, dk_ref = vjp_ref(g.astype(jnp.float32))
-    assert _max_rel(y, y_ref) < 2e-2
-    assert _max_rel(dx, dx_ref) < 2e-2
+    assert max_rel(y, y_ref) < 2e-2
+    assert max_rel(dx, dx_ref) < 2e-2
     # accumulated in float32: a float32 kernel's gradient is close to float32's
-    assert _max_rel(dk, dk_ref) < (1e-5 if w_dtype == jnp.float32 else 1e-2)
+    assert max_rel(dk, dk_ref) < (1e-5 if w_dtype == jnp.float32 else 1e-2)
 
 
 def test_rejects_what_conv2d_rejects():
