@@ -15,7 +15,6 @@ from flax import nnx
 
 from ldc_jax import ops
 from ldc_jax.models.layers import BatchNorm, Conv, ConvBN
-from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad
 
 
 class PositionAttention(nnx.Module):
@@ -112,8 +111,8 @@ class IAICDFusion(nnx.Module):
             )
         centre_on = "output" if self.form == "released" else "input"
         x = image_feat.astype(self.conv.dtype or image_feat.dtype)
-        conv = conv2d_fast_wgrad if self.conv.conv_impl == "fast_wgrad" else ops.conv2d
-        fused = ops.iaicd(x, self.conv.kernel[...], gates, self.theta[...], centre_on=centre_on, conv=conv)
+        fused = ops.iaicd(x, self.conv.kernel[...], gates, self.theta[...], centre_on=centre_on,
+                          conv=self.conv.conv_op)
         f = self.conv_rgbd(jnp.concatenate([fused, depth_feat.astype(fused.dtype)], axis=-1))
         return f if self.att is None else self.att(f)
 

@@ -95,10 +95,14 @@ class Conv(nnx.Module):
         self.dtype = dtype
         self.conv_impl = "xla"  # or "fast_wgrad" (LDCNetConfig.conv_impl sets it on every Conv)
 
+    @property
+    def conv_op(self):
+        """The convolution function ``conv_impl`` names (same value, its own weight gradient)."""
+        return ops.conv2d if self.conv_impl == "xla" else conv2d_fast_wgrad
+
     def __call__(self, x: jax.Array) -> jax.Array:
         dtype = self.dtype or x.dtype
-        conv = ops.conv2d if self.conv_impl == "xla" else conv2d_fast_wgrad
-        y = conv(x.astype(dtype), self.kernel[...], stride=self.stride, padding=self.padding)
+        y = self.conv_op(x.astype(dtype), self.kernel[...], stride=self.stride, padding=self.padding)
         if self.bias is not None:
             y = y + self.bias[...].astype(dtype)
         return y
