@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from configs import tiny
-from configs.experiments import ablation_cpu
+from configs.experiments import ablation_cpu, iv_vs_baselines_cpu
 from ldc_jax import experiments
 
 
@@ -30,6 +30,17 @@ def test_plan_trains_each_distinct_model_once():
         experiments.plan(("components", "nope"))
     with pytest.raises(ValueError, match="step-9"):
         experiments.plan(("stages",), ("step-9",))
+
+
+def test_iv_against_baselines_is_the_full_network_on_the_ablation_split():
+    config, ablation = iv_vs_baselines_cpu.get_config(), ablation_cpu.get_config()
+    rows = experiments.plan(config.experiment.suites, config.experiment.only, config.model.to_dict())
+    assert [r.label for r in rows] == ["LDCNet-iv (RICD + IAICD)"]
+    cfg = experiments.run_config(config, rows[0], seed=1)
+    assert cfg.model.first_stride == 1 and cfg.model.enhancer == "sci_ricd"
+    assert cfg.model.fusion == "iaicd_paper" and cfg.train.num_steps == 1200
+    # The same scenes and test split as the ablation rows it is read beside.
+    assert cfg.data.to_dict() == ablation.data.to_dict() and config.experiment.baselines
 
 
 def _fake_run(run_dir, final_rmse, curve):
