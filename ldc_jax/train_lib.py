@@ -26,6 +26,7 @@ from ldc_jax.data.sources import make_source
 from ldc_jax.models.ldcnet import LDCNetConfig
 from ldc_jax.train_checkpoint import TrainCheckpointer
 from ldc_jax.train_loop import Logger, TrainingStopped, run_loop  # noqa: F401 (TrainingStopped: re-export)
+from ldc_jax.xla_options import parse_compiler_options
 
 
 def model_config(config: Any) -> LDCNetConfig:
@@ -52,6 +53,7 @@ def build(config: Any, *, mesh: jax.sharding.Mesh | None = None) -> dict[str, An
     step = jax.jit(
         ts.make_train_step(graphdef_train, tx, config.loss, schedule=schedule, remat=config.train.remat),
         in_shardings=(rep, bat, rep), out_shardings=(rep, rep), donate_argnums=0,
+        compiler_options=parse_compiler_options(config.train.get("compiler_options", "")) or None,
     )
     predict = eval_lib.make_predict(ts.make_eval_forward(graphdef_eval), flip_tta=config.eval.flip_tta)
     return dict(

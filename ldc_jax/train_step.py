@@ -93,9 +93,17 @@ def make_train_step(
     its loss terms with the objective under ``"total"`` (``loss_cfg`` is then unused);
     the metrics are ``loss`` plus every other term. A step whose loss or gradients are not finite leaves params,
     batch stats and optimiser state unchanged and counts itself in ``skipped``.
-    ``remat=True`` recomputes the forward pass during the backward pass
-    (``jax.checkpoint``) instead of keeping its activations: less memory, about
-    a third more compute, the same numbers.
+    ``remat=True`` runs LDCNet's encoder layers, decoder steps and fusions under
+    ``nnx.remat`` (``LDCNet.remat``; models without that attribute are run as
+    they are): the backward pass keeps only each segment's inputs and
+    recomputes its inside, about a third more forward compute for the
+    activations of 22 segments, the same numbers. That is for accelerators.
+    XLA:CPU merges the recomputation back into the forward (it does not keep
+    JAX's CSE barriers), so on CPU remat saves no memory: the compiled step of
+    LDCNet bc=8 at 1 x 128 x 256 had 0.47 GiB of temporaries either way, and a
+    10-layer conv/BN/ReLU chain compiled to the same ops with and without
+    checkpoints (per layer, whole function, or a names policy). What lowers
+    the CPU step's memory is ``train.compiler_options`` (``ldc_jax/xla_options.py``).
     """
 
     def ldcnet_objective(model: nnx.Module, batch: Batch) -> dict[str, jax.Array]:
@@ -112,11 +120,12 @@ def make_train_step(
             # Fresh Variable objects at this trace level, so BN may update them.
             batch_stats = jax.tree.map(jnp.asarray, batch_stats)
             model = nnx.merge(graphdef, params, batch_stats)
+            if remat:
+                model.set_attributes(remat=True, raise_if_not_found=False)
             terms = (compute_loss or ldcnet_objective)(model, batch)
             return terms["total"], (terms, nnx.state(model, nnx.BatchStat))
 
-        objective = jax.checkpoint(loss_fn) if remat else loss_fn
-        (loss, (terms, new_stats)), grads = jax.value_and_grad(objective, has_aux=True)(
+        (loss, (terms, new_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             state.params, state.batch_stats
         )
         # Under shard_map the loss is already the global batch's (psum/pmean inside), and

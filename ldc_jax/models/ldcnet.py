@@ -193,6 +193,16 @@ class LDCNet(nnx.Module):
         self.out_conv = Conv(2 * bc, 1, 3, use_bias=True, **kw)
         if cfg.conv_impl != "xla":
             self.set_attributes(conv_impl=cfg.conv_impl, raise_if_not_found=False)
+        # Train-time switch (``train.remat``, set by ``train_step.make_train_step``): run
+        # every encoder layer, decoder step and fusion under ``nnx.remat``.
+        self.remat = False
+
+    def _segment(self, module: nnx.Module, *args: jax.Array) -> jax.Array:
+        """``module(*args)``; with ``remat``, under ``nnx.remat``: the backward pass keeps
+        only the segment's inputs and recomputes what is inside it."""
+        if not self.remat:
+            return module(*args)
+        return nnx.remat(lambda m, *a: m(*a))(module, *args)
 
     def _check_inputs(self, rgb: jax.Array, gray: jax.Array, sparse: jax.Array) -> None:
         for name, a, c in (("rgb", rgb, 3), ("gray", gray, 1), ("sparse", sparse, 1)):
@@ -235,13 +245,13 @@ class LDCNet(nnx.Module):
         img_feats = []
         f = self.conv_img(enhanced)
         for layer in self.img_encoder:
-            f = layer(f)
+            f = self._segment(layer, f)
             img_feats.append(f)
         # Additive skips: mix_4 = up(c5) + c4, ..., mix_1 = up(mix_2) + c1.
         mixes = []
         f = img_feats[4]
         for up, skip in zip(self.img_decoder, img_feats[3::-1]):
-            f = up(f) + skip
+            f = self._segment(up, f) + skip
             mixes.append(f)
         mixes = mixes[::-1]  # mix_1 .. mix_4
 
@@ -249,13 +259,13 @@ class LDCNet(nnx.Module):
         d = c0_lidar
         fused = []
         for k, layer in enumerate(self.depth_encoder):
-            d = layer(d)
+            d = self._segment(layer, d)
             if k < 4:
-                d = self.fusions[k](d, mixes[k], illumination)
+                d = self._segment(self.fusions[k], d, mixes[k], illumination)
                 fused.append(d)
         f = img_feats[4] + d
         for up, skip in zip(self.depth_decoder, fused[::-1]):
-            f = up(f) + skip
+            f = self._segment(up, f) + skip
         f = self.dec1(f) + c0_lidar
         depth = self.out_conv(self.refine(f)).astype(jnp.float32)
         if self.config.first_stride != 1:

@@ -1,0 +1,58 @@
+"""``train.compiler_options``: the parser, and that the options reach the train step's compiler."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from configs import tiny
+from ldc_jax import train_lib
+from ldc_jax.xla_options import parse_compiler_options
+
+
+def test_parse_compiler_options_types_and_blanks():
+    assert parse_compiler_options("") == {}
+    assert parse_compiler_options(" , ") == {}
+    parsed = parse_compiler_options(
+        "xla_cpu_scheduler_type=CPU_SCHEDULER_TYPE_MEMORY_OPTIMIZED, xla_cpu_enable_fast_math=False,"
+        "xla_cpu_parallel_codegen_split_count=-3"
+    )
+    assert parsed == {
+        "xla_cpu_scheduler_type": "CPU_SCHEDULER_TYPE_MEMORY_OPTIMIZED",
+        "xla_cpu_enable_fast_math": False,
+        "xla_cpu_parallel_codegen_split_count": -3,
+    }
+    assert type(parsed["xla_cpu_enable_fast_math"]) is bool
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("xla_cpu_ftz", "not name=value"),
+        ("xla_cpu_ftz=", "not name=value"),
+        ("cpu_ftz=true", "not an XLA option name"),
+        ("xla_cpu_ftz=true,xla_cpu_ftz=false", "given twice"),
+    ],
+)
+def test_parse_compiler_options_errors_quote_the_entry(text, message):
+    with pytest.raises(ValueError, match=message):
+        parse_compiler_options(text)
+
+
+def _abstract_step_args(config, run):
+    state = jax.eval_shape(lambda: train_lib.initial_state(config, run))
+    n, h, w = config.train.batch_size, config.data.crop_height, config.data.crop_width
+    batch = {k: jax.ShapeDtypeStruct((n, h, w, c), jnp.float32) for k, c in (("rgb", 3), ("gray", 1), ("sparse", 1), ("gt", 1))}
+    return state, batch, jax.ShapeDtypeStruct((2,), jnp.uint32)
+
+
+def test_compiler_options_reach_the_train_step():
+    # XLA refuses an option it does not know when the step compiles: the
+    # string got through to jax.jit. (Compilation stops before any work.)
+    config = tiny.get_config()
+    config.train.compiler_options = "xla_cpu_no_such_option_for_ldc_jax=1"
+    run = train_lib.build(config)
+    lowered = run["step"].lower(*_abstract_step_args(config, run))
+    with pytest.raises(Exception, match="xla_cpu_no_such_option_for_ldc_jax"):
+        lowered.compile()
