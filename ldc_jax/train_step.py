@@ -102,7 +102,8 @@ def make_train_step(
     JAX's CSE barriers), so on CPU remat saves no memory: the compiled step of
     LDCNet bc=8 at 1 x 128 x 256 had 0.47 GiB of temporaries either way, and a
     10-layer conv/BN/ReLU chain compiled to the same ops with and without
-    checkpoints (per layer, whole function, or a names policy). What lowers
+    checkpoints (per layer, whole function, or a names policy;
+    ``benchmarks/remat_memory.py``). What lowers
     the CPU step's memory is ``train.compiler_options`` (``ldc_jax/xla_options.py``).
     """
 

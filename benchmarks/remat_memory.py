@@ -1,0 +1,120 @@
+"""What rematerialisation does to the compiled train step's memory on this backend (issue #10).
+
+    python benchmarks/remat_memory.py [--height 128 --width 256 --bc 8] [--out results.json]
+
+Compiles (does not run) two programs and prints XLA's own accounting of each
+(``compiled.memory_analysis()``: temporaries, the working memory of one call)
+and how many convolutions the optimised program holds:
+
+- a chain of 10 layers (3x3 conv, 32 -> 32 channels, batch-norm-style
+  normalisation, ReLU) on 1 x 512 x 512, gradient of a sum of squares, with no
+  checkpoint, each layer under ``jax.checkpoint``, the whole chain under one
+  ``jax.checkpoint``, and the whole chain with a policy that saves only the
+  conv outputs (``checkpoint_name``);
+- LDCNet's real train step (``train_step.make_train_step``) with
+  ``remat=False`` and ``remat=True`` (the 22 segments under ``nnx.remat``).
+
+With working rematerialisation the checkpointed variants need fewer
+temporaries and hold more convolutions (the recomputed ones). On XLA:CPU
+(jax 0.10) neither happens: the compiler merges the recomputation back into the
+forward pass. On an accelerator this script shows what remat buys there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import optax
+from jax import lax
+from jax.ad_checkpoint import checkpoint_name
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from ldc_jax import train_step as ts  # noqa: E402
+from ldc_jax.models.ldcnet import LDCNetConfig  # noqa: E402
+
+
+def _layer(w: jax.Array, x: jax.Array) -> jax.Array:
+    y = lax.conv_general_dilated(x, w, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    y = checkpoint_name(y, "conv")
+    mean, var = y.mean((0, 1, 2)), y.var((0, 1, 2))
+    return jax.nn.relu((y - mean) * lax.rsqrt(var + 1e-5))
+
+
+def _chain(layer):
+    def net(ws, x):
+        for w in ws:
+            x = layer(w, x)
+        return jnp.sum(x**2)
+
+    return net
+
+
+def _summary(compiled) -> dict:
+    text = compiled.as_text()
+    return {
+        "temp_mib": compiled.memory_analysis().temp_size_in_bytes / 2**20,
+        "convolutions": len(re.findall(r"\bconvolution\(", text)),
+    }
+
+
+def chain_rows() -> dict[str, dict]:
+    ws = [jax.ShapeDtypeStruct((3, 3, 32, 32), jnp.float32)] * 10
+    x = jax.ShapeDtypeStruct((1, 512, 512, 32), jnp.float32)
+    names = jax.checkpoint_policies.save_only_these_names("conv")
+    variants = {
+        "no checkpoint": _chain(_layer),
+        "each layer checkpointed": _chain(jax.checkpoint(_layer)),
+        "whole chain checkpointed": jax.checkpoint(_chain(_layer)),
+        "whole chain, save conv outputs only": jax.checkpoint(_chain(_layer), policy=names),
+    }
+    return {k: _summary(jax.jit(jax.grad(f)).lower(ws, x).compile()) for k, f in variants.items()}
+
+
+def ldcnet_rows(height: int, width: int, bc: int) -> dict[str, dict]:
+    graphdef, params, stats = ts.split_model(ts.abstract_model(LDCNetConfig(bc=bc)), train=True)
+    tx = optax.adam(1e-3)
+    loss_cfg = ml_collections.ConfigDict(dict(reduction="valid", alpha=0.15, beta=0.3, ycbcr_mode="true"))
+    state = jax.eval_shape(lambda: ts.create_train_state(params, stats, tx))
+    batch = {
+        k: jax.ShapeDtypeStruct((1, height, width, c), jnp.float32)
+        for k, c in (("rgb", 3), ("gray", 1), ("sparse", 1), ("gt", 1))
+    }
+    key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+    rows = {}
+    for remat in (False, True):
+        step = jax.jit(ts.make_train_step(graphdef, tx, loss_cfg, remat=remat), donate_argnums=0)
+        rows[f"LDCNet train step, remat={remat}"] = _summary(step.lower(state, batch, key).compile())
+    return rows
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--height", type=int, default=128)
+    p.add_argument("--width", type=int, default=256)
+    p.add_argument("--bc", type=int, default=8)
+    p.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
+    a = p.parse_args(argv)
+    rows = {**chain_rows(), **ldcnet_rows(a.height, a.width, a.bc)}
+    print(f"backend {jax.default_backend()}, jax {jax.__version__}; LDCNet bc={a.bc} at 1 x {a.height} x {a.width}\n")
+    print("| program | XLA temporaries (MiB) | convolutions in the compiled program |")
+    print("|---|---:|---:|")
+    for name, r in rows.items():
+        print(f"| {name} | {r['temp_mib']:.0f} | {r['convolutions']} |")
+    if a.out:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        a.out.write_text(json.dumps(dict(args=vars(a) | {"out": str(a.out)}, backend=jax.default_backend(),
+                                         jax=jax.__version__, rows=rows), indent=2))
+
+
+if __name__ == "__main__":
+    main()
