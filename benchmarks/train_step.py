@@ -11,13 +11,17 @@ Examples (2-core CPU)::
     # tiny, ~1.5 min cold (the train step compiles in ~1 min): the demo model
     # (bc=4, 64x128 crops), batch 4
     python benchmarks/train_step.py --config configs/demo.py --batch 4 --runs 5
-    # the issue's full size: ~15 min on the shared 2-core machine (XLA:CPU's
-    # train step took ~4.5 min a step there at load ~7; inference ~9 s)
+    # the issue's full size: ~3 min on the 2-core machine with
+    # --set model.conv_impl=fast_wgrad (a step ~17-20 s, inference ~4 s; the
+    # step took ~4.5 min before the transposed-conv fix, README)
     python benchmarks/train_step.py --height 320 --width 640 --bc 16 --batch 1 --runs 2 \\
         --infer-runs 3 --out benchmarks/results/cpu_320x640_b1.json
     # the allocator setting the issue suggests comparing with
     GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719476736 \\
         python benchmarks/train_step.py ...
+    # XLA:CPU's memory-optimised scheduler for the train step (README: -15 % peak RSS at full size)
+    python benchmarks/train_step.py ... \\
+        --set train.compiler_options=xla_cpu_scheduler_type=CPU_SCHEDULER_TYPE_MEMORY_OPTIMIZED
 
 What is measured:
 
