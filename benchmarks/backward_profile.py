@@ -86,6 +86,7 @@ import numpy as np  # noqa: E402
 from flax import nnx  # noqa: E402
 
 from benchmarks.model_forward import make_batch  # noqa: E402
+from benchmarks.common import write_results  # noqa: E402
 from ldc_jax import ops  # noqa: E402
 from ldc_jax.losses import ldcnet_loss  # noqa: E402
 from ldc_jax.models import layers  # noqa: E402
@@ -507,10 +508,7 @@ def main(argv=None) -> None:
         p.error("height and width must be multiples of 16")
     results = run(args)
     print(markdown(results))
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=2, default=str) + "\n")
-        print(f"wrote {args.out}")
+    write_results(args.out, results)
 
 
 if __name__ == "__main__":

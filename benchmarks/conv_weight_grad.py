@@ -23,7 +23,6 @@ relative difference) as a check that the timed code computes the same thing.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -39,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks.common import write_results  # noqa: E402
 from ldc_jax import ops  # noqa: E402
 from ldc_jax.ops import conv_vjp  # noqa: E402
 from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad  # noqa: E402
@@ -196,10 +196,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     results = benchmark(args)
     print(markdown(results))
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=2, default=str) + "\n")
-        print(f"wrote {args.out}")
+    write_results(args.out, results)
 
 
 if __name__ == "__main__":

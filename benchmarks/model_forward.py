@@ -17,7 +17,6 @@ the host, so building takes well under a second.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -33,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks.common import write_results  # noqa: E402
 from ldc_jax.losses import ldcnet_loss  # noqa: E402
 from ldc_jax.models.ldcnet import PRESETS, LDCNet, count_params, preset  # noqa: E402
 
@@ -164,10 +164,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     results = benchmark(args)
     print(markdown(results))
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=2, default=str) + "\n")
-        print(f"wrote {args.out}")
+    write_results(args.out, results)
 
 
 if __name__ == "__main__":

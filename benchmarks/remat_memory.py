@@ -23,7 +23,6 @@ forward pass. On an accelerator this script shows what remat buys there.
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import sys
 from pathlib import Path
@@ -39,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks.common import write_results  # noqa: E402
 from ldc_jax import train_step as ts  # noqa: E402
 from ldc_jax.models.ldcnet import LDCNetConfig  # noqa: E402
 
@@ -110,10 +110,7 @@ def main(argv=None) -> None:
     print("|---|---:|---:|")
     for name, r in rows.items():
         print(f"| {name} | {r['temp_mib']:.0f} | {r['convolutions']} |")
-    if a.out:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(json.dumps(dict(args=vars(a) | {"out": str(a.out)}, backend=jax.default_backend(),
-                                         jax=jax.__version__, rows=rows), indent=2))
+    write_results(a.out, dict(args=vars(a), backend=jax.default_backend(), jax=jax.__version__, rows=rows))
 
 
 if __name__ == "__main__":

@@ -11,9 +11,9 @@ import pytest
 from jax.test_util import check_grads
 
 from ldc_jax import ops
-from tests.reference_ops import assert_close, max_rel
 from ldc_jax.ops import conv_vjp
 from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad
+from tests.reference_ops import assert_close, max_rel
 
 F64_TOL = 1e-10
 F32_RTOL = 1e-4
