@@ -11,9 +11,9 @@ import pytest
 from jax.test_util import check_grads
 
 from ldc_jax import ops
-from tests.reference_ops import assert_close
 from ldc_jax.ops import conv_vjp
 from ldc_jax.ops.conv_fast import conv_transpose2d_fast_wgrad, conv_transpose2d_subpixel
+from tests.reference_ops import assert_close
 
 F64_TOL = 1e-10
 F32_RTOL = 1e-4
