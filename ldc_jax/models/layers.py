@@ -20,6 +20,7 @@ import numpy as np
 from flax import nnx
 
 from ldc_jax import ops
+from ldc_jax.ops.batch_norm import batch_count, batch_norm_train
 from ldc_jax.ops.conv_fast import conv_transpose2d_fast_wgrad
 from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad
 
@@ -185,21 +186,15 @@ class BatchNorm(nnx.Module):
         dtype = self.dtype or x.dtype
         if self.use_running_average:
             mean, var = self.mean[...], self.var[...]
-        else:
-            xf = x.astype(jnp.float32)
-            mean = jnp.mean(xf, axis=(0, 1, 2))
-            mean_sq = jnp.mean(jnp.square(xf), axis=(0, 1, 2))
-            count = x.shape[0] * x.shape[1] * x.shape[2]
-            if self.axis_name is not None:
-                mean, mean_sq = jax.lax.pmean((mean, mean_sq), self.axis_name)
-                count = count * jax.lax.psum(1, self.axis_name)
-            var = jnp.maximum(mean_sq - jnp.square(mean), 0.0)
-            unbiased = var * (count / max(count - 1, 1))
-            m = self.momentum
-            self.mean[...] = (1 - m) * self.mean[...] + m * jax.lax.stop_gradient(mean)
-            self.var[...] = (1 - m) * self.var[...] + m * jax.lax.stop_gradient(unbiased)
-        inv = jax.lax.rsqrt(var + self.epsilon) * self.scale[...].astype(jnp.float32)
-        y = (x.astype(jnp.float32) - mean) * inv + self.bias[...].astype(jnp.float32)
+            inv = jax.lax.rsqrt(var + self.epsilon) * self.scale[...].astype(jnp.float32)
+            y = (x.astype(jnp.float32) - mean) * inv + self.bias[...].astype(jnp.float32)
+            return y.astype(dtype)
+        y, mean, var = batch_norm_train(x, self.scale[...], self.bias[...], self.epsilon, self.axis_name)
+        count = batch_count(x, self.axis_name)
+        unbiased = var * (count / max(count - 1, 1))
+        m = self.momentum
+        self.mean[...] = (1 - m) * self.mean[...] + m * jax.lax.stop_gradient(mean)
+        self.var[...] = (1 - m) * self.var[...] + m * jax.lax.stop_gradient(unbiased)
         return y.astype(dtype)
 
 

@@ -1,10 +1,12 @@
 """Pure differencing-convolution operators (NHWC activations, HWIO kernels)."""
 
+from ldc_jax.ops.batch_norm import batch_norm_train
 from ldc_jax.ops.centre import NEIGHBOUR_OFFSETS, iaicd, neighbour_centre, normalise_affinity
 from ldc_jax.ops.conv import cdc, conv2d, conv_transpose2d, ricd_step, window_sum
 
 __all__ = [
     "NEIGHBOUR_OFFSETS",
+    "batch_norm_train",
     "cdc",
     "conv2d",
     "conv_transpose2d",
