@@ -126,6 +126,16 @@ def test_vmap_named_axis_equals_the_whole_batch():
         np.testing.assert_array_equal(counts, 8 * 3 * 5)
 
 
+def test_bad_shapes_raise_naming_the_argument():
+    x, c = jnp.zeros((2, 4, 4, 3)), jnp.ones((3,))
+    with pytest.raises(ValueError, match="rank 4"):
+        batch_norm_train(x[0], c, c)
+    with pytest.raises(ValueError, match=r"scale must have shape \(3,\)"):
+        batch_norm_train(x, jnp.ones((4,)), c)
+    with pytest.raises(ValueError, match="bias"):
+        batch_norm_train(x, c, jnp.ones((1, 3)))
+
+
 def test_vmap_over_groups_equals_a_loop():
     args, cot = _problem(np.random.default_rng(6), jnp.float32, (3, 2, 4, 4, 2))
     x, scale, bias = args

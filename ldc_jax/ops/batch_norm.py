@@ -76,6 +76,12 @@ def batch_norm_train(
       ``(y, mean, var)``: y (N, H, W, C) in ``x``'s dtype; the (C,) batch
       mean and biased variance that normalised it, in the statistics' dtype.
     """
+    if x.ndim != 4:
+        raise ValueError(f"batch_norm_train: x must be NHWC (rank 4), got shape {x.shape}")
+    channels = x.shape[-1]
+    for name, value in (("scale", scale), ("bias", bias)):
+        if value.shape != (channels,):
+            raise ValueError(f"batch_norm_train: {name} must have shape ({channels},) for x {x.shape}, got {value.shape}")
     if axis_name is None or (
         axis_name in _varying_axes(x) and axis_name not in _varying_axes(scale) | _varying_axes(bias)
     ):
