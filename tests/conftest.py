@@ -24,3 +24,19 @@ def require_fixtures(*parts: str) -> Path:
     if not path.exists():
         pytest.skip(f"fixture {path} is absent (tests need ../shared beside the repository)")
     return path
+
+
+# The slowest files first (measured with --durations): under pytest-xdist's
+# --dist loadfile, a long file started last would run alone at the end.
+_SLOW_FILES_FIRST = (
+    "test_train.py",
+    "test_ldcnet_parity.py",
+    "test_experiments.py",
+    "test_eval.py",
+    "test_enhance_train.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(_SLOW_FILES_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: order within files kept

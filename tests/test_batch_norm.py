@@ -147,7 +147,8 @@ def test_vmap_over_groups_equals_a_loop():
 
 def shard_map_check() -> None:
     """Run with 4 host devices: the hand-written VJP under ``shard_map`` (grad
-    outside and inside the map) equals autodiff of the whole-batch reference."""
+    outside and inside the map) equals autodiff of the whole-batch reference;
+    under ``pmap`` batch_norm_train equals autodiff of a pmean batch norm."""
     from jax.sharding import NamedSharding
     from jax.sharding import PartitionSpec as P
 
@@ -179,8 +180,26 @@ def shard_map_check() -> None:
         for g, w in zip(got, want):
             assert max_rel(g, w) < 1e-10, max_rel(g, w)
 
+    # pmap: per-device gradients of the replicated scale/bias are partials there,
+    # so batch_norm_train must give what autodiff of a pmean batch norm gives.
+    def pmean_bn_loss(x, dy, scale, bias):
+        mean = jax.lax.pmean(jnp.mean(x, axis=(0, 1, 2)), "d")
+        var = jax.lax.pmean(jnp.mean(jnp.square(x - mean), axis=(0, 1, 2)), "d")
+        y = (x - mean) / jnp.sqrt(var + EPS) * scale + bias
+        return jax.lax.psum(jnp.sum(y * dy), "d") + jnp.sum(mean * dmean) + jnp.sum(var * dvar)
 
-def test_shard_map_over_four_devices_equals_the_whole_batch():
+    shards = (np.asarray(x).reshape(4, 2, 3, 5, 2), np.asarray(dy).reshape(4, 2, 3, 5, 2))
+    per_device = [
+        jax.pmap(lambda *a: jax.grad(loss, argnums=(0, 2, 3))(*a), axis_name="d", in_axes=(0, 0, None, None))(
+            *shards, scale, bias
+        )
+        for loss in (local, pmean_bn_loss)
+    ]
+    for g, w in zip(*per_device):
+        assert max_rel(g, w) < 1e-10, max_rel(g, w)
+
+
+def test_shard_map_and_pmap_over_four_devices():
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "PYTHONPATH": str(ROOT)}
     code = "from tests.test_batch_norm import shard_map_check; shard_map_check(); print('ok')"
     run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
