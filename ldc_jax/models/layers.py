@@ -152,7 +152,9 @@ class BatchNorm(nnx.Module):
     In training mode the batch statistics are those of the whole batch the
     function sees: under ``jax.jit`` with a sharded global batch that is the
     global batch; under ``shard_map``/``pmap`` set ``axis_name`` to average
-    them across devices (synchronised BN).
+    them across devices (synchronised BN). Training mode goes through
+    ``ops.batch_norm_train`` (a hand-written, exact VJP that keeps less for
+    the backward pass); eval mode normalises with the running statistics.
     """
 
     def __init__(
