@@ -1,4 +1,5 @@
-"""Pure differencing-convolution operators (NHWC activations, HWIO kernels)."""
+"""Pure operators: the differencing convolutions and training-mode batch norm
+(NHWC activations, HWIO kernels)."""
 
 from ldc_jax.ops.batch_norm import batch_norm_train
 from ldc_jax.ops.centre import NEIGHBOUR_OFFSETS, iaicd, neighbour_centre, normalise_affinity

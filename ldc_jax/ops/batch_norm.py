@@ -2,11 +2,13 @@
 
 ``batch_norm_train`` normalises over N, H, W (NHWC) with the batch's own
 statistics and returns them too, for the running averages. Its value is the
-same expression the autodiff version computed; only the VJP is written out:
-autodiff of ``mean`` / ``mean of squares`` gives a backward of several
-separate reductions and broadcasts, which on XLA:CPU cost 2-4x the forward
-(``benchmarks/batch_norm.py``). Here the backward reads ``dy`` and ``x`` once
-for both per-channel sums (one fused reduction) and once more for ``dx``.
+same expression the autodiff version computed; only the VJP is written out.
+Autodiff of ``mean`` / ``mean of squares`` gives a backward of several
+separate reductions and broadcasts; here the backward reads ``dy`` and ``x``
+once for both per-channel sums (one fused reduction) and once more for
+``dx``. On XLA:CPU that is 1.4x faster over LDCNet's BN layers on their own
+(``benchmarks/batch_norm.py``); inside the whole train step it lowers the
+memory (peak RSS -0.6 GiB at 320 x 640) rather than the time (README).
 
 With ``axis_name`` the statistics are those of the global batch over that
 axis: synchronised batch norm. The hand-written backward is used inside
@@ -125,6 +127,7 @@ def _bwd(epsilon, axis_name, residuals, cotangents):
     coef_centred = 2.0 * dvar / count - gamma * dscale * jnp.square(rstd) / count
     shift = dmean / count - coef_dy * dbias / count
     dx = dyf * coef_dy + centred * coef_centred + shift
+    # bias is not a residual; it has scale's dtype wherever BatchNorm creates them.
     return dx.astype(x.dtype), dscale.astype(scale.dtype), dbias.astype(scale.dtype)
 
 
