@@ -9,15 +9,19 @@ and how many convolutions the optimised program holds:
 - a chain of 10 layers (3x3 conv, 32 -> 32 channels, batch-norm-style
   normalisation, ReLU) on 1 x 512 x 512, gradient of a sum of squares, with no
   checkpoint, each layer under ``jax.checkpoint``, the whole chain under one
-  ``jax.checkpoint``, and the whole chain with a policy that saves only the
-  conv outputs (``checkpoint_name``);
-- LDCNet's real train step (``train_step.make_train_step``) with
-  ``remat=False`` and ``remat=True`` (the 22 segments under ``nnx.remat``).
+  ``jax.checkpoint``, the whole chain with a policy that saves only the
+  conv outputs (``checkpoint_name``), each layer under a hand-written
+  recomputing ``custom_vjp`` whose backward only passes its inputs and the
+  cotangent through ``lax.optimization_barrier``, and each layer under
+  ``ldc_jax.models.remat.tied_remat``;
+- LDCNet's real train step (``train_step.make_train_step``) with no remat,
+  ``remat_impl="checkpoint"`` (the 22 segments under ``nnx.remat``) and
+  ``remat_impl="tied"``.
 
 With working rematerialisation the checkpointed variants need fewer
 temporaries and hold more convolutions (the recomputed ones). On XLA:CPU
-(jax 0.10) neither happens: the compiler merges the recomputation back into the
-forward pass. On an accelerator this script shows what remat buys there.
+(jax 0.10) only ``tied_remat`` does: for every other form the compiler merges
+the recomputation back into the forward pass.
 """
 
 from __future__ import annotations
@@ -41,6 +45,8 @@ if str(ROOT) not in sys.path:
 from benchmarks.common import write_results  # noqa: E402
 from ldc_jax import train_step as ts  # noqa: E402
 from ldc_jax.models.ldcnet import LDCNetConfig  # noqa: E402
+from ldc_jax.models.remat import tied_remat  # noqa: E402
+from ldc_jax.xla_options import parse_compiler_options  # noqa: E402
 
 
 def _layer(w: jax.Array, x: jax.Array) -> jax.Array:
@@ -48,6 +54,24 @@ def _layer(w: jax.Array, x: jax.Array) -> jax.Array:
     y = checkpoint_name(y, "conv")
     mean, var = y.mean((0, 1, 2)), y.var((0, 1, 2))
     return jax.nn.relu((y - mean) * lax.rsqrt(var + 1e-5))
+
+
+def _barrier_remat(f):
+    """Recompute ``f`` in the backward, ordered after the cotangent only by an optimisation barrier."""
+
+    @jax.custom_vjp
+    def g(w, x):
+        return f(w, x)
+
+    def fwd(w, x):
+        return f(w, x), (w, x)
+
+    def bwd(res, ct):
+        (w, x), ct = lax.optimization_barrier((res, ct))
+        return jax.vjp(f, w, x)[1](ct)
+
+    g.defvjp(fwd, bwd)
+    return g
 
 
 def _chain(layer):
@@ -76,12 +100,18 @@ def chain_rows() -> dict[str, dict]:
         "each layer checkpointed": _chain(jax.checkpoint(_layer)),
         "whole chain checkpointed": jax.checkpoint(_chain(_layer)),
         "whole chain, save conv outputs only": jax.checkpoint(_chain(_layer), policy=names),
+        "each layer: custom_vjp recompute behind an optimization_barrier": _chain(_barrier_remat(_layer)),
+        "each layer: tied_remat": _chain(tied_remat(_layer)),
     }
     return {k: _summary(jax.jit(jax.grad(f)).lower(ws, x).compile()) for k, f in variants.items()}
 
 
-def ldcnet_rows(height: int, width: int, bc: int) -> dict[str, dict]:
-    graphdef, params, stats = ts.split_model(ts.abstract_model(LDCNetConfig(bc=bc)), train=True)
+def ldcnet_rows(
+    height: int, width: int, bc: int, conv_impl: str = "xla", compiler_options: str = "",
+    impls: tuple[str, ...] = ("none", "checkpoint", "tied"),
+) -> dict[str, dict]:
+    cfg = LDCNetConfig(bc=bc, conv_impl=conv_impl)
+    graphdef, params, stats = ts.split_model(ts.abstract_model(cfg), train=True)
     tx = optax.adam(1e-3)
     loss_cfg = ml_collections.ConfigDict(dict(reduction="valid", alpha=0.15, beta=0.3, ycbcr_mode="true"))
     state = jax.eval_shape(lambda: ts.create_train_state(params, stats, tx))
@@ -91,9 +121,16 @@ def ldcnet_rows(height: int, width: int, bc: int) -> dict[str, dict]:
     }
     key = jax.ShapeDtypeStruct((2,), jnp.uint32)
     rows = {}
-    for remat in (False, True):
-        step = jax.jit(ts.make_train_step(graphdef, tx, loss_cfg, remat=remat), donate_argnums=0)
-        rows[f"LDCNet train step, remat={remat}"] = _summary(step.lower(state, batch, key).compile())
+    options = parse_compiler_options(compiler_options) or None
+    for impl in impls:
+        remat = impl != "none"
+        step = jax.jit(
+            ts.make_train_step(graphdef, tx, loss_cfg, remat=remat, remat_impl=impl if remat else "tied"),
+            donate_argnums=0, compiler_options=options,
+        )
+        name = f"LDCNet train step, remat_impl={impl}" if remat else "LDCNet train step, no remat"
+        rows[name] = _summary(step.lower(state, batch, key).compile())
+        print(f"[remat_memory] {name}: {rows[name]['temp_mib']:.0f} MiB", flush=True)
     return rows
 
 
@@ -102,10 +139,16 @@ def main(argv=None) -> None:
     p.add_argument("--height", type=int, default=128)
     p.add_argument("--width", type=int, default=256)
     p.add_argument("--bc", type=int, default=8)
+    p.add_argument("--conv-impl", default="xla", help="LDCNet's model.conv_impl")
+    p.add_argument("--compiler-options", default="", help='XLA options for the step, "name=value,..."')
+    p.add_argument("--impls", default="none,checkpoint,tied", help="LDCNet rows: none, checkpoint, tied")
+    p.add_argument("--no-chain", action="store_true", help="only the LDCNet rows")
     p.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     a = p.parse_args(argv)
-    rows = {**chain_rows(), **ldcnet_rows(a.height, a.width, a.bc)}
-    print(f"backend {jax.default_backend()}, jax {jax.__version__}; LDCNet bc={a.bc} at 1 x {a.height} x {a.width}\n")
+    rows = {} if a.no_chain else chain_rows()
+    rows.update(ldcnet_rows(a.height, a.width, a.bc, a.conv_impl, a.compiler_options, tuple(a.impls.split(","))))
+    print(f"backend {jax.default_backend()}, jax {jax.__version__}; LDCNet bc={a.bc} at 1 x {a.height} x {a.width}, "
+          f"conv_impl={a.conv_impl}, compiler options {a.compiler_options or 'none'}\n")
     print("| program | XLA temporaries (MiB) | convolutions in the compiled program |")
     print("|---|---:|---:|")
     for name, r in rows.items():

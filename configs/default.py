@@ -73,7 +73,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.max_consecutive_skips = 5
     c.train.init_from = ""  # an ldc_jax model checkpoint (python -m ldc_jax.convert)
     c.train.num_devices = 0  # 0: all devices
-    c.train.remat = False  # nnx.remat per LDCNet segment: less activation memory on accelerators, none on XLA:CPU
+    c.train.remat = False  # recompute each LDCNet segment in the backward pass: less activation memory
+    c.train.remat_impl = "tied"  # "tied" (custom_vjp; XLA:CPU keeps it) or "checkpoint" (nnx.remat)
     # XLA options for the train step's jit, "name=value,...": ldc_jax/xla_options.py
     c.train.compiler_options = ""
     c.train.debug_exit_after = 0  # tests: hard exit after saving this step

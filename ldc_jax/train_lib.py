@@ -51,7 +51,8 @@ def build(config: Any, *, mesh: jax.sharding.Mesh | None = None) -> dict[str, An
     graphdef_eval, _, _ = ts.split_model(abstract, train=False)
     rep, bat = sharding.replicated(mesh), sharding.batch_sharding(mesh)
     step = jax.jit(
-        ts.make_train_step(graphdef_train, tx, config.loss, schedule=schedule, remat=config.train.remat),
+        ts.make_train_step(graphdef_train, tx, config.loss, schedule=schedule, remat=config.train.remat,
+                           remat_impl=config.train.get("remat_impl", "tied")),
         in_shardings=(rep, bat, rep), out_shardings=(rep, rep), donate_argnums=0,
         compiler_options=parse_compiler_options(config.train.get("compiler_options", "")) or None,
     )

@@ -83,6 +83,7 @@ def make_train_step(
     schedule: optax.Schedule | None = None,
     axis_name: str | None = None,
     remat: bool = False,
+    remat_impl: str = "tied",
     compute_loss: Callable[[nnx.Module, Batch], dict[str, jax.Array]] | None = None,
 ) -> Callable[[TrainState, Batch, jax.Array], tuple[TrainState, dict[str, jax.Array]]]:
     """Build ``train_step(state, batch, rng) -> (state, metrics)``.
@@ -93,19 +94,19 @@ def make_train_step(
     its loss terms with the objective under ``"total"`` (``loss_cfg`` is then unused);
     the metrics are ``loss`` plus every other term. A step whose loss or gradients are not finite leaves params,
     batch stats and optimiser state unchanged and counts itself in ``skipped``.
-    ``remat=True`` runs LDCNet's encoder layers, decoder steps and fusions under
-    ``nnx.remat`` (``LDCNet.remat``; models without that attribute are run as
-    they are): the backward pass keeps only each segment's inputs and
-    recomputes its inside, about a third more forward compute for the
-    activations of 22 segments, the same numbers. That is for accelerators.
-    XLA:CPU merges the recomputation back into the forward (it does not keep
-    JAX's CSE barriers), so on CPU remat saves no memory: the compiled step of
-    LDCNet bc=8 at 1 x 128 x 256 had 0.47 GiB of temporaries either way, and a
-    10-layer conv/BN/ReLU chain compiled to the same ops with and without
-    checkpoints (per layer, whole function, or a names policy;
-    ``benchmarks/remat_memory.py``). What lowers
-    the CPU step's memory is ``train.compiler_options`` (``ldc_jax/xla_options.py``).
+    ``remat=True`` recomputes LDCNet's encoder layers, decoder steps and fusions
+    in the backward pass (``LDCNet.remat``; models without that attribute are
+    run as they are): the backward keeps only each segment's inputs, for about
+    one more forward of compute, with the same gradients. ``remat_impl`` says
+    how: ``"tied"`` (default; ``models.remat.tied_remat``, a ``custom_vjp``
+    whose recomputation depends on the cotangent) or ``"checkpoint"``
+    (``nnx.remat``). XLA:CPU merges ``"checkpoint"``'s recomputation back into
+    the forward, so there it saves nothing; ``"tied"`` it keeps
+    (``benchmarks/remat_memory.py``, README "Recomputation that XLA:CPU keeps").
     """
+
+    if remat and remat_impl not in ("tied", "checkpoint"):
+        raise ValueError(f"remat_impl must be 'tied' or 'checkpoint', got {remat_impl!r}")
 
     def ldcnet_objective(model: nnx.Module, batch: Batch) -> dict[str, jax.Array]:
         out = model(batch["rgb"], batch["gray"], batch["sparse"])
@@ -122,7 +123,7 @@ def make_train_step(
             batch_stats = jax.tree.map(jnp.asarray, batch_stats)
             model = nnx.merge(graphdef, params, batch_stats)
             if remat:
-                model.set_attributes(remat=True, raise_if_not_found=False)
+                model.set_attributes(remat=remat_impl, raise_if_not_found=False)
             terms = (compute_loss or ldcnet_objective)(model, batch)
             return terms["total"], (terms, nnx.state(model, nnx.BatchStat))
 

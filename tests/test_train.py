@@ -123,12 +123,14 @@ def test_resume_after_hard_kill_is_bitwise_exact(tmp_path):
 @pytest.fixture(scope="module")
 def device_runs(tmp_path_factory):
     """Three steps of the same global batches on 1 device (jit) and 4 devices (jit and
-    shard_map); the jit runs also save their final state."""
+    shard_map, each without and with tied remat); the plain jit runs also save their final state."""
     d = tmp_path_factory.mktemp("device_runs")
     return {
         "one": _worker("--devices", "1", "--mode", "jit", "--steps", "3", "--save", str(d / "from1")),
         "four": _worker("--devices", "4", "--mode", "jit", "--steps", "3", "--save", str(d / "from4")),
         "four_sm": _worker("--devices", "4", "--mode", "shard_map", "--steps", "3"),
+        "four_tied": _worker("--devices", "4", "--mode", "jit", "--steps", "3", "--remat", "tied"),
+        "four_sm_tied": _worker("--devices", "4", "--mode", "shard_map", "--steps", "3", "--remat", "tied"),
         "dir": d,
     }
 
@@ -139,6 +141,20 @@ def test_one_vs_four_devices_and_shard_map(device_runs):
     np.testing.assert_allclose(four["losses"], one["losses"], rtol=1e-5)
     np.testing.assert_allclose(four_sm["losses"], four["losses"], rtol=1e-5)
     np.testing.assert_allclose(four_sm["checksum"], four["checksum"], rtol=1e-5)
+
+
+@pytest.mark.parametrize("mode", ["four", "four_sm"])
+def test_tied_remat_on_four_devices_trains_the_same(device_runs, mode):
+    # jit over a sharded batch (what train.py runs) and shard_map, where BN's synchronised
+    # custom VJP is traced again inside the recomputing backward.
+    # The first step's gradient is compared tightly; after it, loosely: Adam's first steps
+    # are about sign(g) * lr, and parameters whose gradient is zero up to rounding (conv
+    # biases ahead of BN) flip with any reordering of sums.
+    plain, tied = device_runs[mode], device_runs[f"{mode}_tied"]
+    np.testing.assert_allclose(tied["losses"], plain["losses"], rtol=1e-5)
+    np.testing.assert_allclose(tied["grad_norms"][0], plain["grad_norms"][0], rtol=1e-6)
+    np.testing.assert_allclose(tied["grad_norms"], plain["grad_norms"], rtol=2e-4)
+    np.testing.assert_allclose(tied["checksum"], plain["checksum"], rtol=2e-4)
 
 
 def test_checkpoints_move_between_device_counts(device_runs):
@@ -195,10 +211,11 @@ def test_best_model_is_kept_and_remat_gives_the_same_step(tmp_path):
     batch = {"rgb": rng.random((2, 32, 64, 3), np.float32), "gray": rng.random((2, 32, 64, 1), np.float32),
              "sparse": rng.random((2, 32, 64, 1), np.float32), "gt": rng.random((2, 32, 64, 1), np.float32) * 10}
     losses = []
-    for remat in (False, True):
-        config.train.remat = remat
+    for remat, impl in ((False, "tied"), (True, "checkpoint"), (True, "tied")):
+        config.train.remat, config.train.remat_impl = remat, impl
         run = build(config)
         state = initial_state(config, run)
         _, metrics = run["step"](state, sharding.global_batch(run["mesh"], batch), jax.random.key(0))
         losses.append((float(metrics["loss"]), float(metrics["grad_norm"])))
-    np.testing.assert_allclose(losses[0], losses[1], rtol=1e-5)
+    np.testing.assert_allclose(losses[1], losses[0], rtol=1e-5)
+    np.testing.assert_allclose(losses[2], losses[0], rtol=1e-5)

@@ -19,6 +19,7 @@ from flax import nnx
 from ldc_jax.models.enhancer import StagedEnhancer, ldcnet_enhancer
 from ldc_jax.models.fusion import AddFusion, GuideFusion, IAICDFusion
 from ldc_jax.models.layers import BasicBlock, Conv, ConvBN, DeconvBN, ResLayer
+from ldc_jax.models.remat import tied_remat_call
 
 Variant = Literal["official", "paper"]
 Enhancer = Literal["sci_ricd", "sci", "none"]
@@ -193,16 +194,22 @@ class LDCNet(nnx.Module):
         self.out_conv = Conv(2 * bc, 1, 3, use_bias=True, **kw)
         if cfg.conv_impl != "xla":
             self.set_attributes(conv_impl=cfg.conv_impl, raise_if_not_found=False)
-        # Train-time switch (``train.remat``, set by ``train_step.make_train_step``): run
-        # every encoder layer, decoder step and fusion under ``nnx.remat``.
-        self.remat = False
+        # Train-time switch (``train.remat`` / ``train.remat_impl``, set by
+        # ``train_step.make_train_step``): False, or how every encoder layer, decoder
+        # step and fusion is recomputed in the backward pass, "checkpoint" (True) or "tied".
+        self.remat: bool | str = False
 
     def _segment(self, module: nnx.Module, *args: jax.Array) -> jax.Array:
-        """``module(*args)``; with ``remat``, under ``nnx.remat``: the backward pass keeps
-        only the segment's inputs and recomputes what is inside it."""
+        """``module(*args)``; with ``remat``, the backward pass keeps only the segment's
+        inputs and recomputes what is inside it: under ``nnx.remat`` ("checkpoint" or
+        True), or under ``models.remat.tied_remat_call`` ("tied"; the form XLA:CPU keeps)."""
         if not self.remat:
             return module(*args)
-        return nnx.remat(lambda m, *a: m(*a))(module, *args)
+        if self.remat == "tied":
+            return tied_remat_call(module, *args)
+        if self.remat is True or self.remat == "checkpoint":
+            return nnx.remat(lambda m, *a: m(*a))(module, *args)
+        raise ValueError(f"LDCNet.remat must be False, True, 'checkpoint' or 'tied'; got {self.remat!r}")
 
     def _check_inputs(self, rgb: jax.Array, gray: jax.Array, sparse: jax.Array) -> None:
         for name, a, c in (("rgb", rgb, 3), ("gray", gray, 1), ("sparse", sparse, 1)):
