@@ -58,7 +58,11 @@ machine, 320x640, bc=16, float32) are printed beside ours as ratios
 matches (CPU, official model, 320x640, bc=16, float32; per-batch references
 for batch 1-3); FLOP references (630 GFLOP forward, 1.89 TFLOP per training
 image) are scaled by pixel count and shown for the official model at bc=16.
-Reference RSS units are the issue's "GB"; ours are GiB.
+Reference RSS figures are the issue's "GB", read as 10^9 bytes; ours are
+shown in GiB and converted to GB for the ratio (the reading least in our favour).
+Before stepping, the train measurement hands the compiler's freed memory back
+to the OS, as ``train.py`` does (``train_loop.compile_step``; ``--no-trim-heap``
+to leave it).
 
 ``GLIBC_TUNABLES``, ``XLA_FLAGS``, the load average before and after, and the
 compilation-cache directory are recorded in the JSON: the machine may be
@@ -99,6 +103,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks.model_forward import make_batch  # noqa: E402
+from ldc_jax.host_memory import trim_host_heap  # noqa: E402
 from ldc_jax.models.ldcnet import PRESETS, LDCNetConfig  # noqa: E402
 
 DEFAULT_CONFIG = ROOT / "configs" / "default.py"
@@ -140,6 +145,7 @@ class Options:
     seed: int = 0
     ceiling_size: int = 0  # 0: 4096 on CPU, 8192 on accelerators
     compile_cache: bool = True
+    trim_heap: bool = True  # release the compiler's freed memory before stepping (as train.py does)
 
 
 def load_config(path: str | Path) -> Any:
@@ -355,7 +361,7 @@ def _setting(config: Any) -> dict[str, Any]:
     }
 
 
-def measure_train(config: Any, runs: int) -> dict[str, Any]:
+def measure_train(config: Any, runs: int, trim: bool = True) -> dict[str, Any]:
     """Compile and time the real train step; see the module docstring."""
     from ldc_jax import sharding, train_lib
 
@@ -373,6 +379,9 @@ def measure_train(config: Any, runs: int) -> dict[str, Any]:
     rss_compiled = peak_rss_gib()
     log(f"train: compiled in {result['compile_s']:.1f} s; warm-up and {runs} timed steps")
     nominal = nominal_flops(config, lambda plain: plain["step"].lower(state, batch, rng))
+    if trim:
+        # As train_loop.compile_step does: the compiler's freed scratch back to the OS.
+        result["host_heap_trimmed"] = trim_host_heap()
     carry = {"state": state, "metrics": None}
     del state  # donated to the first call
 
@@ -507,8 +516,10 @@ def run_child(mode: str, opts: Options) -> dict[str, Any]:
         result.update(measure_ceiling(opts.ceiling_size))
     else:
         config = resolve_config(opts)
-        measure = measure_train if mode == "train" else measure_infer
-        result.update(measure(config, opts.runs if mode == "train" else opts.infer_runs))
+        if mode == "train":
+            result.update(measure_train(config, opts.runs, trim=opts.trim_heap))
+        else:
+            result.update(measure_infer(config, opts.infer_runs))
     result.update(
         platform=jax.default_backend(),
         device=str(jax.devices()[0].device_kind),
@@ -535,6 +546,8 @@ def child_argv(opts: Options, mode: str, out: Path) -> list[str]:
         argv += ["--set", assignment]
     if not opts.compile_cache:
         argv.append("--no-compile-cache")
+    if not opts.trim_heap:
+        argv.append("--no-trim-heap")
     return argv
 
 
@@ -546,6 +559,9 @@ def spawn(mode: str, opts: Options, *, env: dict[str, str] | None = None, timeou
         argv = child_argv(opts, mode, out)
         t0 = time.perf_counter()
         try:
+            if not opts.compile_cache:
+                # Read at JAX's import, before anything can compile and consult the cache.
+                env = {**(env if env is not None else os.environ), "JAX_ENABLE_COMPILATION_CACHE": "false"}
             proc = subprocess.run(argv, env=env, timeout=timeout, check=False)
         except subprocess.TimeoutExpired:
             return {"mode": mode, "error": f"timed out after {timeout:.0f} s"}
@@ -594,6 +610,14 @@ def _official(model: dict[str, Any]) -> bool:
     return LDCNetConfig.from_mapping(fields) == LDCNetConfig()
 
 
+def _rss_row(batch: int, ours_gib: float) -> dict[str, Any]:
+    """The peak-RSS comparison in one unit: ours GiB converted to the reference's GB (10^9 B)."""
+    ours_gb = ours_gib * GIB / 1e9
+    ref = REFERENCE["train_peak_rss_gb"][batch]
+    return dict(quantity=f"train peak RSS GB (batch {batch}; ours {ours_gib:.2f} GiB)", ours=ours_gb,
+                reference=ref, ratio=(ref[0] / ours_gb, ref[1] / ours_gb))
+
+
 def reference_rows(results: dict[str, Any]) -> list[dict[str, Any]]:
     """``[{quantity, ours, reference (lo, hi), ratio (lo, hi)}]``: reference / ours, like for like only."""
     rows: list[dict[str, Any]] = []
@@ -612,7 +636,7 @@ def reference_rows(results: dict[str, Any]) -> list[dict[str, Any]]:
 
         if like and key == "train" and n in REFERENCE["train_s_per_image"]:
             add(f"train s/image (batch {n})", part["s_per_image"], REFERENCE["train_s_per_image"][n])
-            add(f"train peak RSS GiB vs GB (batch {n})", part["peak_rss_gib"], REFERENCE["train_peak_rss_gb"][n])
+            rows.append(_rss_row(n, part["peak_rss_gib"]))
         if like and key == "infer":
             add(f"inference s/image (ours batch {n}, ref batch 1)", part["s_per_image"], REFERENCE["infer_s_per_image"][1])
         if official and part.get("gflop_per_image"):
@@ -756,6 +780,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ceiling-size", type=int, default=0, help="matmul size (0: 4096 CPU, 8192 GPU)")
     p.add_argument("--no-compile-cache", dest="compile_cache", action="store_false")
+    p.add_argument("--no-trim-heap", dest="trim_heap", action="store_false",
+                   help="train: keep the compiler's freed memory in the process (no malloc_trim after compiling)")
     p.add_argument("--mode", default="all", choices=["all", *MODES])
     p.add_argument("--peak-tflops", type=float, default=None, help="a stated peak to report a fraction of")
     p.add_argument("--timeout", type=float, default=None, help="seconds for all child processes together")

@@ -10,6 +10,7 @@ from typing import Literal
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 Reduction = Literal["valid", "all"]
 YCbCrMode = Literal["true", "released"]
@@ -17,8 +18,10 @@ YCbCrMode = Literal["true", "released"]
 VALID_DEPTH = 1e-3  # metres: ground truth above this counts as valid
 
 # SCI's RGB -> YCbCr matrix as its code multiplies it (row vector @ matrix) and offsets.
-_YCBCR = jnp.array([[0.257, -0.148, 0.439], [0.564, -0.291, -0.368], [0.098, 0.439, -0.071]])
-_YCBCR_BIAS = jnp.array([16.0, 128.0, 128.0]) / 255.0
+# NumPy, not jnp: a jnp constant would run on the device at import, before a script can
+# configure JAX (e.g. turn the persistent compilation cache off).
+_YCBCR = np.array([[0.257, -0.148, 0.439], [0.564, -0.291, -0.368], [0.098, 0.439, -0.071]], np.float32)
+_YCBCR_BIAS = np.array([16.0, 128.0, 128.0], np.float32) / np.float32(255.0)
 
 
 def depth_l2(

@@ -19,11 +19,29 @@ from typing import Any
 import jax
 
 from ldc_jax import sharding
+from ldc_jax.host_memory import trim_host_heap
 from ldc_jax.train_checkpoint import TrainCheckpointer
 
 
 class TrainingStopped(RuntimeError):
     """Training gave up (e.g. too many consecutive non-finite updates)."""
+
+
+def compile_step(step_fn: Callable[..., Any], *args: Any) -> Callable[..., Any]:
+    """``step_fn`` compiled ahead of time for ``args`` (a jitted function's ``lower(...).compile()``),
+    then the compiler's freed scratch handed back to the OS (``host_memory.trim_host_heap``).
+
+    Compiling inside the first call would leave that scratch in the process while the
+    step's own buffers are allocated: at full size on a CPU 0.5-1.3 GiB more peak RSS
+    (``benchmarks/train_step.py``). Functions without ``lower`` come back as they are.
+    The compiled step takes only arguments of the same shapes, as a training loop's are.
+    """
+    lower = getattr(step_fn, "lower", None)
+    if lower is None:
+        return step_fn
+    compiled = lower(*args).compile()
+    trim_host_heap()
+    return compiled
 
 
 class Logger:
@@ -105,9 +123,13 @@ def run_loop(
     images, t_log = 0, time.perf_counter()
     try:
         done = start
+        step = None
         while done < total_steps:
             batch = sharding.global_batch(mesh, next(data))
-            state, metrics = step_fn(state, batch, jax.random.fold_in(rng, done))
+            step_rng = jax.random.fold_in(rng, done)
+            if step is None:
+                step = compile_step(step_fn, state, batch, step_rng)
+            state, metrics = step(state, batch, step_rng)
             images += train_cfg.batch_size
             done += 1
             if done % train_cfg.log_every == 0 or done == total_steps:

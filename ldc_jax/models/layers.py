@@ -195,8 +195,10 @@ class BatchNorm(nnx.Module):
         count = batch_count(x, self.axis_name)
         unbiased = var * (count / max(count - 1, 1))
         m = self.momentum
-        self.mean[...] = (1 - m) * self.mean[...] + m * jax.lax.stop_gradient(mean)
-        self.var[...] = (1 - m) * self.var[...] + m * jax.lax.stop_gradient(unbiased)
+        # Cast back: the running statistics keep their dtype whatever x's (float64 tests).
+        old_mean, old_var = self.mean[...], self.var[...]
+        self.mean[...] = ((1 - m) * old_mean + m * jax.lax.stop_gradient(mean)).astype(old_mean.dtype)
+        self.var[...] = ((1 - m) * old_var + m * jax.lax.stop_gradient(unbiased)).astype(old_var.dtype)
         return y.astype(dtype)
 
 
