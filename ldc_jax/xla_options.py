@@ -10,7 +10,10 @@ what it does)::
     --config.train.compiler_options=xla_cpu_scheduler_type=CPU_SCHEDULER_TYPE_MEMORY_OPTIMIZED
 
 Values ``true`` / ``false`` become booleans and integers become ints; anything
-else stays a string. XLA rejects unknown names when the function compiles.
+else stays a string. An empty value clears a list-valued option: for example
+``xla_cpu_experimental_ynn_fusion_type=`` turns XLA:CPU's YNNPACK fusions off
+for the train step (README, "Recomputation that XLA:CPU keeps"). XLA rejects
+unknown names and bad values when the function compiles.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ _NAME = re.compile(r"xla_[a-z0-9_]+")
 
 
 def parse_compiler_options(text: str) -> dict[str, OptionValue]:
-    """``"xla_a=1,xla_b=true"`` -> ``{"xla_a": 1, "xla_b": True}``; ``""`` -> ``{}``.
+    """``"xla_a=1,xla_b=true,xla_c="`` -> ``{"xla_a": 1, "xla_b": True, "xla_c": ""}``; ``""`` -> ``{}``.
 
     Raises:
       ValueError: an entry without ``=``, a name that is not ``xla_...``, or a
@@ -34,7 +37,7 @@ def parse_compiler_options(text: str) -> dict[str, OptionValue]:
         if not entry:
             continue
         name, sep, value = (part.strip() for part in entry.partition("="))
-        if not sep or not value:
+        if not sep:
             raise ValueError(f"compiler option {entry!r} is not name=value")
         if not _NAME.fullmatch(name):
             raise ValueError(f"compiler option {entry!r}: {name!r} is not an XLA option name (xla_...)")

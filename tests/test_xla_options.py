@@ -24,13 +24,14 @@ def test_parse_compiler_options_types_and_blanks():
         "xla_cpu_parallel_codegen_split_count": -3,
     }
     assert type(parsed["xla_cpu_enable_fast_math"]) is bool
+    assert parse_compiler_options("xla_cpu_experimental_ynn_fusion_type=") == {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 
 @pytest.mark.parametrize(
     "text, message",
     [
         ("xla_cpu_ftz", "not name=value"),
-        ("xla_cpu_ftz=", "not name=value"),
+        ("=true", "not an XLA option name"),
         ("cpu_ftz=true", "not an XLA option name"),
         ("xla_cpu_ftz=true,xla_cpu_ftz=false", "given twice"),
     ],
@@ -56,3 +57,19 @@ def test_compiler_options_reach_the_train_step():
     lowered = run["step"].lower(*_abstract_step_args(config, run))
     with pytest.raises(Exception, match="xla_cpu_no_such_option_for_ldc_jax"):
         lowered.compile()
+
+
+def test_an_empty_value_turns_ynnpack_fusions_off():
+    # The list-valued option, cleared, reaches XLA: the IAICD program compiles without
+    # YNNPACK fusions and with fewer temporaries (they take materialised inputs).
+    from ldc_jax import ops
+
+    x = jax.ShapeDtypeStruct((1, 64, 128, 32), jnp.float32)
+    w = jax.ShapeDtypeStruct((3, 3, 32, 32), jnp.float32)
+    f = lambda x, w: ops.iaicd(x, w, jnp.full((1, 9), 1 / 9), 0.5, centre_on="output")
+    default = jax.jit(f).lower(x, w).compile()
+    if "__ynn_fusion" not in default.as_text():
+        pytest.skip("this jaxlib makes no YNNPACK fusions here: nothing to turn off")
+    off = jax.jit(f, compiler_options=parse_compiler_options("xla_cpu_experimental_ynn_fusion_type=")).lower(x, w).compile()
+    assert "__ynn_fusion" not in off.as_text()
+    assert off.memory_analysis().temp_size_in_bytes < default.memory_analysis().temp_size_in_bytes
