@@ -40,11 +40,8 @@ def _is_float(x: Any) -> bool:
 
 def _varying_axes(x: Any) -> frozenset[str]:
     """The mesh axes ``x`` varies over inside ``shard_map`` (empty outside it)."""
-    aval = jax.typeof(x)
-    manual = getattr(aval, "manual_axis_type", None)
-    if manual is not None:
-        return frozenset(manual.varying)
-    return frozenset(getattr(aval, "vma", ()))
+    manual = getattr(jax.typeof(x), "manual_axis_type", None)
+    return frozenset(manual.varying) if manual is not None else frozenset()
 
 
 def _like_output(cotangent: jax.Array, output: jax.Array) -> jax.Array:
