@@ -1,10 +1,47 @@
-"""Shared by the benchmark scripts: writing a run's results as JSON."""
+"""Shared by the benchmark scripts (no JAX here, so a PyTorch child can use it too): timing a
+call, the process's peak RSS, writing a run's results as JSON."""
 
 from __future__ import annotations
 
 import json
+import resource
+import statistics
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+GIB = 2.0**30
+
+
+def peak_rss_gib() -> float:
+    """This process's peak resident set size so far, GiB (Linux ``ru_maxrss`` is KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / GIB
+
+
+def time_calls(call: Callable[[], None], runs: int) -> dict[str, float]:
+    """Time one warm-up call and ``runs`` timed calls of ``call`` (which must block until its
+    results are ready). ``cpu_cores_used``: process CPU time over wall time of the timed
+    calls; below the core count means the step did not keep the cores busy or, on a
+    shared machine, did not get them."""
+    t0 = time.perf_counter()
+    call()
+    first = time.perf_counter() - t0
+    times = []
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - t0)
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    return {
+        "first_call_s": first,
+        "median_ms": 1e3 * statistics.median(times),
+        "min_ms": 1e3 * min(times),
+        "max_ms": 1e3 * max(times),
+        "runs": len(times),
+        "cpu_cores_used": cpu / wall,
+    }
 
 
 def write_results(out: Path | None, results: Any) -> None:

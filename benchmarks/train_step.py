@@ -4,7 +4,7 @@
         [--preset official] [--height 320 --width 640] [--batch 1] [--bc 16]
         [--dtype float32|bfloat16] [--devices 1] [--runs 3] [--infer-runs 5]
         [--mode all|train|infer|ceiling] [--no-compile-cache] [--peak-tflops T]
-        [--timeout S] [--out results.json]
+        [--timeout S] [--released-repo PATH [--released-glibc tuned|inherit]] [--out results.json]
 
 Examples (2-core CPU)::
 
@@ -52,6 +52,13 @@ What is measured:
   their own child process, so each peak is its own; the parent never touches
   an accelerator.
 
+With ``--released-repo PATH`` (a checkout, or bare git directory, of
+yanzq95/LDCNet) the released PyTorch code is timed in the same run, right after
+each of our modes, at the same size and batch and in its own process
+(``benchmarks/released_pytorch.py``; under the issue's tuned ``GLIBC_TUNABLES``
+unless ``--released-glibc inherit``), and the ratios are of those measurements
+(``source: this run``).
+
 Reference figures (from the issue: the released PyTorch code on this 2-core
 machine, 320x640, bc=16, float32) are printed beside ours as ratios
 ``reference / ours`` (> 1: we are faster or smaller) only when the setting
@@ -84,8 +91,6 @@ import importlib.util
 import json
 import os
 import platform
-import resource
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -102,13 +107,13 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from benchmarks.common import GIB, peak_rss_gib, time_calls  # noqa: E402
 from benchmarks.model_forward import make_batch  # noqa: E402
 from ldc_jax.host_memory import trim_host_heap  # noqa: E402
 from ldc_jax.models.ldcnet import PRESETS, LDCNetConfig  # noqa: E402
 
 DEFAULT_CONFIG = ROOT / "configs" / "default.py"
 MODES = ("train", "infer", "ceiling")
-GIB = 2.0**30
 
 # The issue's figures for the released PyTorch code, this 2-core machine, float32.
 REFERENCE: dict[str, Any] = {
@@ -122,6 +127,8 @@ REFERENCE: dict[str, Any] = {
     "forward_gflop_per_image": 630.0,
     "train_gflop_per_image": 1890.0,
 }
+# The glibc setting under which the issue's lower PyTorch figures were measured.
+GLIBC_TUNED = "glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719476736"
 
 
 # --------------------------------------------------------------------------- options and config
@@ -146,6 +153,8 @@ class Options:
     ceiling_size: int = 0  # 0: 4096 on CPU, 8192 on accelerators
     compile_cache: bool = True
     trim_heap: bool = True  # release the compiler's freed memory before stepping (as train.py does)
+    released_repo: str | None = None  # the released PyTorch code: measure it beside ours (released_pytorch.py)
+    released_glibc: str = "tuned"  # its allocator: "tuned" (GLIBC_TUNED, the issue's faster setting) or "inherit"
 
 
 def load_config(path: str | Path) -> Any:
@@ -212,11 +221,6 @@ def resolve_config(opts: Options) -> Any:
 def log(msg: str) -> None:
     """Progress of a child, on stderr (the parent's stdout stays the table)."""
     print(f"[train_step.py {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
-
-
-def peak_rss_gib() -> float:
-    """This process's peak resident set size so far, GiB (Linux ``ru_maxrss`` is KiB)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / GIB
 
 
 def device_peak_gib() -> float | None:
@@ -315,31 +319,6 @@ def compile_timed(fn: Any, args: Sequence[Any]) -> tuple[Any, Any, dict[str, flo
     compiled = lowered.compile()
     t2 = time.perf_counter()
     return lowered, compiled, {"lower_s": t1 - t0, "compile_s": t2 - t0}
-
-
-def time_calls(call: Callable[[], None], runs: int) -> dict[str, float]:
-    """Time one warm-up call and ``runs`` timed calls of ``call`` (which must block until its
-    results are ready). ``cpu_cores_used``: process CPU time over wall time of the timed
-    calls; below the core count means the step did not keep the cores busy or, on a
-    shared machine, did not get them."""
-    t0 = time.perf_counter()
-    call()
-    first = time.perf_counter() - t0
-    times = []
-    cpu0, wall0 = time.process_time(), time.perf_counter()
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - t0)
-    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-    return {
-        "first_call_s": first,
-        "median_ms": 1e3 * statistics.median(times),
-        "min_ms": 1e3 * min(times),
-        "max_ms": 1e3 * max(times),
-        "runs": len(times),
-        "cpu_cores_used": cpu / wall,
-    }
 
 
 def synthetic_batch(mesh: Any, n: int, h: int, w: int, seed: int, *, with_gt: bool = True) -> dict[str, jax.Array]:
@@ -574,6 +553,35 @@ def spawn(mode: str, opts: Options, *, env: dict[str, str] | None = None, timeou
     return result
 
 
+def spawn_released(mode: str, opts: Options, batch: int, *, timeout: float | None = None) -> dict[str, Any]:
+    """Time the released PyTorch code's ``mode`` ("train" / "infer") at the size of ``opts`` in a
+    child process (``benchmarks/released_pytorch.py``); its result, or ``{"error": ...}``."""
+    script = Path(__file__).resolve().parent / "released_pytorch.py"
+    height = opts.height if opts.height is not None else REFERENCE["height"]
+    width = opts.width if opts.width is not None else REFERENCE["width"]
+    bc = opts.bc if opts.bc is not None else REFERENCE["bc"]
+    runs = opts.runs if mode == "train" else opts.infer_runs
+    env = dict(os.environ)
+    if opts.released_glibc == "tuned":
+        env["GLIBC_TUNABLES"] = GLIBC_TUNED
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "released.json"
+        argv = [sys.executable, str(script), "--repo", str(opts.released_repo), "--mode", mode, "--batch", str(batch),
+                "--height", str(height), "--width", str(width), "--bc", str(bc), "--runs", str(runs),
+                "--seed", str(opts.seed), "--out", str(out)]
+        t0 = time.perf_counter()
+        try:
+            proc = subprocess.run(argv, env=env, timeout=timeout, check=False)
+        except subprocess.TimeoutExpired:
+            return {"mode": mode, "error": f"timed out after {timeout:.0f} s"}
+        result = json.loads(out.read_text()) if out.exists() else {}
+        if proc.returncode != 0 or not result or "error" in result:
+            reason = result.get("error", "no result written")
+            return {"mode": mode, "error": f"released code exited with status {proc.returncode}: {reason}"}
+    result["wall_s"] = time.perf_counter() - t0
+    return result
+
+
 def _ceiling_for(dtype: str, ceiling: dict[str, Any] | None) -> float | None:
     if not ceiling or "error" in ceiling:
         return None
@@ -615,7 +623,12 @@ def _rss_row(batch: int, ours_gib: float) -> dict[str, Any]:
     ours_gb = ours_gib * GIB / 1e9
     ref = REFERENCE["train_peak_rss_gb"][batch]
     return dict(quantity=f"train peak RSS GB (batch {batch}; ours {ours_gib:.2f} GiB)", ours=ours_gb,
-                reference=ref, ratio=(ref[0] / ours_gb, ref[1] / ours_gb))
+                reference=ref, ratio=(ref[0] / ours_gb, ref[1] / ours_gb), source="issue")
+
+
+def _measured_row(quantity: str, ours: float, theirs: float) -> dict[str, Any]:
+    return dict(quantity=quantity, ours=ours, reference=(theirs, theirs), ratio=(theirs / ours, theirs / ours),
+                source="this run")
 
 
 def reference_rows(results: dict[str, Any]) -> list[dict[str, Any]]:
@@ -631,9 +644,19 @@ def reference_rows(results: dict[str, Any]) -> list[dict[str, Any]]:
         like = official and same_size and model["dtype"] == "float32" and part["platform"] == "cpu"
         n = s["batch"]
 
-        def add(quantity: str, ours: float, ref: tuple[float, float]) -> None:
-            rows.append(dict(quantity=quantity, ours=ours, reference=ref, ratio=(ref[0] / ours, ref[1] / ours)))
+        def add(quantity: str, ours: float, ref: tuple[float, float], source: str = "issue") -> None:
+            rows.append(dict(quantity=quantity, ours=ours, reference=ref, ratio=(ref[0] / ours, ref[1] / ours),
+                             source=source))
 
+        released = results.get(f"released_{key}")
+        if released and "error" not in released and part["platform"] == "cpu" and _official(model) \
+                and model["dtype"] == "float32" and released["setting"]["bc"] == model["bc"] \
+                and (released["setting"]["height"], released["setting"]["width"]) == (s["height"], s["width"]):
+            theirs_n = released["setting"]["batch"]
+            label = "train step" if key == "train" else "inference"
+            rows.append(_measured_row(f"{label} s/image (batch {n}; released batch {theirs_n})",
+                                      part["s_per_image"], released["s_per_image"]))
+            rows.append(_measured_row(f"{label} peak RSS GiB", part["peak_rss_gib"], released["peak_rss_gib"]))
         if like and key == "train" and n in REFERENCE["train_s_per_image"]:
             add(f"train s/image (batch {n})", part["s_per_image"], REFERENCE["train_s_per_image"][n])
             rows.append(_rss_row(n, part["peak_rss_gib"]))
@@ -672,11 +695,19 @@ def benchmark(
             results[mode] = {"mode": mode, "error": "no time left"}
             continue
         results[mode] = spawn(mode, opts, env=env, timeout=left)
+        if opts.released_repo and mode in ("train", "infer"):
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                results[f"released_{mode}"] = {"mode": mode, "error": "no time left"}
+                continue
+            batch = results[mode].get("setting", {}).get("batch", opts.batch or 1)
+            results[f"released_{mode}"] = spawn_released(mode, opts, batch, timeout=left)
     for key in ("train", "infer"):
         if key in results:
             derive(results[key], results.get("ceiling"), peak_tflops)
     results["reference_rows"] = reference_rows(results)
     results["failed"] = [m for m in modes if "error" in results.get(m, {})]
+    results["failed"] += [f"released_{m}" for m in modes if "error" in results.get(f"released_{m}", {})]
     return results
 
 
@@ -729,6 +760,19 @@ def markdown(results: dict[str, Any]) -> str:
             f"{_fmt(part.get('achieved_gflops'), '.1f')} | {_pct(part.get('fraction_of_ceiling'))} | "
             f"{_fmt(part.get('cpu_cores_used'))} | {_memory(part)} |"
         )
+    for key, label in (("released_train", "released PyTorch train step"), ("released_infer", "released PyTorch inference")):
+        part = results.get(key)
+        if part is None:
+            continue
+        if "error" in part:
+            lines.append(f"| {label} | failed: {part['error']} ||||||||||")
+            continue
+        n = part["setting"]["batch"]
+        lines.append(
+            f"| {label} (torch {part['torch']}, {part['threads']} threads, GLIBC_TUNABLES={part['GLIBC_TUNABLES'] or '-'}) | - | "
+            f"{part['median_ms']:.1f} | {part['min_ms']:.1f} | {n / (part['median_ms'] / 1e3):.3f} | {part['s_per_image']:.3f} | "
+            f"- | - | - | {_fmt(part.get('cpu_cores_used'))} | {part['peak_rss_gib']:.2f} (RSS) |"
+        )
     ceiling = results.get("ceiling")
     if ceiling and "error" not in ceiling:
         extra = f", bfloat16 {ceiling['bfloat16_gflops']:.0f} GFLOP/s" if "bfloat16_gflops" in ceiling else ""
@@ -739,17 +783,18 @@ def markdown(results: dict[str, Any]) -> str:
     if rows:
         lines += [
             "",
-            "Against the released PyTorch code (issue #10; ratio = reference / ours, > 1: ours faster or smaller)",
+            "Against the released PyTorch code (ratio = reference / ours, > 1: ours faster or smaller; "
+            "source: measured in this run, or the figures of issue #10)",
             "",
-            "| quantity | ours | PyTorch reference | ratio |",
-            "|---|---:|---:|---:|",
+            "| quantity | ours | PyTorch reference | ratio | source |",
+            "|---|---:|---:|---:|---|",
         ]
         for r in rows:
             lo, hi = r["reference"]
-            ref = f"{lo:g}" if lo == hi else f"{lo:g}-{hi:g}"
+            ref = f"{lo:.3g}" if lo == hi else f"{lo:.3g}-{hi:.3g}"
             rlo, rhi = r["ratio"]
             ratio = f"{rlo:.2f}" if lo == hi else f"{rlo:.2f}-{rhi:.2f}"
-            lines.append(f"| {r['quantity']} | {r['ours']:.3g} | {ref} | {ratio} |")
+            lines.append(f"| {r['quantity']} | {r['ours']:.3g} | {ref} | {ratio} | {r.get('source', 'issue')} |")
     else:
         lines += ["", "(No like-for-like PyTorch reference: those are CPU, official model, 320x640, bc=16, float32.)"]
     return "\n".join(lines)
@@ -782,6 +827,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-compile-cache", dest="compile_cache", action="store_false")
     p.add_argument("--no-trim-heap", dest="trim_heap", action="store_false",
                    help="train: keep the compiler's freed memory in the process (no malloc_trim after compiling)")
+    p.add_argument("--released-repo", default=None, metavar="PATH",
+                   help="the released PyTorch code (a checkout or bare git dir of yanzq95/LDCNet): time it beside "
+                        "ours, same size and batch, each mode in its own process (benchmarks/released_pytorch.py)")
+    p.add_argument("--released-glibc", default="tuned", choices=["tuned", "inherit"],
+                   help="the released code's allocator: the issue's tuned GLIBC_TUNABLES (default) or this environment's")
     p.add_argument("--mode", default="all", choices=["all", *MODES])
     p.add_argument("--peak-tflops", type=float, default=None, help="a stated peak to report a fraction of")
     p.add_argument("--timeout", type=float, default=None, help="seconds for all child processes together")
