@@ -1,7 +1,7 @@
 """XLA's own convolution weight gradient against ``conv2d_fast_wgrad``'s (issue #10).
 
     python benchmarks/conv_weight_grad.py [--runs 5] [--dtype float32] [--cases 3x3-64,1x1-64]
-        [--chunk-bytes N] [--out results.json]
+        [--chunk-bytes N] [--torch] [--out results.json]
 
 For every case (one convolution, NHWC x HWIO) four jitted functions are timed:
 
@@ -18,6 +18,15 @@ all of them alike); median and min of the wall times, each ended by
 ``2 N Ho Wo kh kw C_in C_out``, as is the forward and the input gradient, so a
 step counts three times that. The two weight gradients are compared (max
 relative difference) as a check that the timed code computes the same thing.
+
+``--torch`` (float32 only; needs PyTorch) also times, in the same interleaved
+loop, our forward (``fast fwd``) and input gradient (``fast dx``, JAX's own)
+and PyTorch's ``F.conv2d``, ``torch.nn.grad.conv2d_input`` /
+``conv2d_weight`` (the kernels autograd calls) and a forward plus both
+gradients through autograd, on the same values in NCHW with the same padding
+(``k // 2``); PyTorch's kernel gradient is compared with ours too. This is
+where a training step's convolutions stand against the released code's
+framework, part by part.
 """
 
 from __future__ import annotations
@@ -53,6 +62,11 @@ CASES = {
     "5x5-64": (1, 160, 320, 64, 64, 5, 1),
     "1x1-64": (1, 320, 640, 64, 64, 1, 1),
     "1x1-64-s2": (1, 320, 640, 64, 128, 1, 2),
+    # Full-resolution layers of LDCNet bc=16: the refine block and the last
+    # decoder steps (32 channels), conv_img (5x5, 3 -> 32), the enhancer (3 channels).
+    "3x3-32": (1, 320, 640, 32, 32, 3, 1),
+    "5x5-3-32": (1, 320, 640, 3, 32, 5, 1),
+    "3x3-3": (1, 320, 640, 3, 3, 3, 1),
 }
 
 FUNCTIONS = ("xla_wgrad", "fast_wgrad", "xla_step", "fast_step")
@@ -80,7 +94,36 @@ def _functions(stride: int):
     }
 
 
-def run_case(name: str, spec, dtype, runs: int, seed: int = 0) -> dict:
+def _torch_functions(x: np.ndarray, kern: np.ndarray, g: np.ndarray, stride: int) -> dict:
+    """PyTorch's forward, input gradient, kernel gradient and autograd step of the same
+    convolution (NCHW / OIHW copies of the NHWC / HWIO arrays), each a no-argument call."""
+    import torch
+    import torch.nn.functional as F
+
+    xt = torch.from_numpy(np.ascontiguousarray(x.transpose(0, 3, 1, 2)))
+    wt = torch.from_numpy(np.ascontiguousarray(kern.transpose(3, 2, 0, 1)))
+    gt = torch.from_numpy(np.ascontiguousarray(g.transpose(0, 3, 1, 2)))
+    pad = kern.shape[0] // 2
+
+    def fwd():
+        with torch.no_grad():
+            return F.conv2d(xt, wt, stride=stride, padding=pad)
+
+    def dx():
+        return torch.nn.grad.conv2d_input(xt.shape, wt, gt, stride=stride, padding=pad)
+
+    def wgrad():
+        return torch.nn.grad.conv2d_weight(xt, wt.shape, gt, stride=stride, padding=pad)
+
+    def step():
+        xr, wr = xt.detach().requires_grad_(), wt.detach().requires_grad_()
+        F.conv2d(xr, wr, stride=stride, padding=pad).backward(gt)
+        return xr.grad, wr.grad
+
+    return {"torch_fwd": fwd, "torch_dx": dx, "torch_wgrad": wgrad, "torch_step": step}
+
+
+def run_case(name: str, spec, dtype, runs: int, seed: int = 0, with_torch: bool = False) -> dict:
     n, h, w, cin, cout, k, stride = spec
     r = np.random.default_rng(seed)
     x = jnp.asarray(r.standard_normal((n, h, w, cin)), dtype)
@@ -90,20 +133,32 @@ def run_case(name: str, spec, dtype, runs: int, seed: int = 0) -> dict:
     _, ho, wo, _ = y_shape
     flops = 2 * n * ho * wo * k * k * cin * cout
 
+    functions = _functions(stride)
+    if with_torch:
+        functions["fast_fwd"] = jax.jit(lambda x, w, g: conv2d_fast_wgrad(x, w, stride=stride))
+        functions["fast_dx"] = jax.jit(
+            lambda x, w, g: jax.vjp(lambda x: conv2d_fast_wgrad(x, w, stride=stride), x)[1](g)[0])
     compiled, compile_s = {}, {}
-    for key, fn in _functions(stride).items():
+    for key, fn in functions.items():
         t0 = time.perf_counter()
         compiled[key] = fn.lower(x, kern, g).compile()
         compile_s[key] = time.perf_counter() - t0
-    outs = {key: jax.block_until_ready(c(x, kern, g)) for key, c in compiled.items()}  # warm-up
-    a, b = np.asarray(outs["fast_wgrad"], np.float64), np.asarray(outs["xla_wgrad"], np.float64)
-    wgrad_rel_diff = float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+    calls = {key: (lambda c=c: jax.block_until_ready(c(x, kern, g))) for key, c in compiled.items()}
+    if with_torch:
+        calls.update(_torch_functions(np.asarray(x), np.asarray(kern), np.asarray(g), stride))
+    outs = {key: call() for key, call in calls.items()}  # warm-up
+    b = np.asarray(outs["xla_wgrad"], np.float64)
 
-    times = {key: [] for key in compiled}
+    def rel_diff(a) -> float:
+        return float(np.max(np.abs(np.asarray(a, np.float64) - b)) / np.max(np.abs(b)))
+
+    wgrad_rel_diff = rel_diff(outs["fast_wgrad"])
+
+    times = {key: [] for key in calls}
     for _ in range(runs):
-        for key, c in compiled.items():
+        for key, call in calls.items():
             start = time.perf_counter()
-            jax.block_until_ready(c(x, kern, g))
+            call()
             times[key].append(time.perf_counter() - start)
 
     result = {
@@ -113,11 +168,19 @@ def run_case(name: str, spec, dtype, runs: int, seed: int = 0) -> dict:
         "wgrad_gflop": flops / 1e9,
         "wgrad_max_rel_diff": wgrad_rel_diff,
     }
-    for key in compiled:
+    if with_torch:
+        result["torch_wgrad_max_rel_diff"] = rel_diff(outs["torch_wgrad"].numpy().transpose(2, 3, 1, 0))
+        result["torch_max_rel_diff"] = {
+            part: float(np.max(np.abs(outs[f"torch_{part}"].numpy().transpose(0, 2, 3, 1) - np.asarray(outs[f"fast_{part}"])))
+                        / np.max(np.abs(np.asarray(outs[f"fast_{part}"]))))
+            for part in ("fwd", "dx")
+        }
+        result["torch_max_rel_diff"]["wgrad"] = result["torch_wgrad_max_rel_diff"]
+    for key in calls:
         med = statistics.median(times[key])
-        key_flops = flops if key.endswith("wgrad") else 3 * flops
+        key_flops = 3 * flops if key.endswith("step") else flops
         result[key] = {
-            "compile_s": compile_s[key],
+            "compile_s": compile_s.get(key),
             "median_ms": 1e3 * med,
             "min_ms": 1e3 * min(times[key]),
             "gflops": key_flops / med / 1e9,
@@ -125,6 +188,11 @@ def run_case(name: str, spec, dtype, runs: int, seed: int = 0) -> dict:
         }
     result["wgrad_speedup"] = result["xla_wgrad"]["median_ms"] / result["fast_wgrad"]["median_ms"]
     result["step_speedup"] = result["xla_step"]["median_ms"] / result["fast_step"]["median_ms"]
+    if with_torch:
+        result["torch_over_fast"] = {
+            part: result[f"torch_{part}"]["median_ms"] / result[f"fast_{part}"]["median_ms"]
+            for part in ("fwd", "dx", "wgrad", "step")
+        }
     return result
 
 
@@ -135,6 +203,8 @@ def benchmark(args) -> dict:
     unknown = [c for c in names if c not in CASES]
     if unknown:
         raise SystemExit(f"unknown cases {unknown}; choose from {sorted(CASES)}")
+    if args.torch and args.dtype != "float32":
+        raise SystemExit("--torch compares float32 only")
     results = {
         "dtype": args.dtype,
         "runs": args.runs,
@@ -148,10 +218,15 @@ def benchmark(args) -> dict:
         "python": platform.python_version(),
         "cpu_count": os.cpu_count(),
         "loadavg_start": os.getloadavg(),
+        "torch": None,
         "cases": [],
     }
+    if args.torch:
+        import torch
+
+        results["torch"] = {"version": torch.__version__, "threads": torch.get_num_threads()}
     for name in names:
-        case = run_case(name, CASES[name], jnp.dtype(args.dtype), args.runs, args.seed)
+        case = run_case(name, CASES[name], jnp.dtype(args.dtype), args.runs, args.seed, with_torch=args.torch)
         results["cases"].append(case)
         print(f"  done {name}", file=sys.stderr, flush=True)
     results["loadavg_end"] = os.getloadavg()
@@ -179,6 +254,22 @@ def markdown(results: dict) -> str:
             f"{c['fast_step']['median_ms']:.1f} | {c['step_speedup']:.2f}x | "
             f"{c['wgrad_max_rel_diff']:.1e} |"
         )
+    if results.get("torch"):
+        t = results["torch"]
+        lines += [
+            "",
+            f"Against PyTorch {t['version']} ({t['threads']} threads), same values: median ms "
+            "(ratio = PyTorch / ours, > 1: ours faster); ours is conv2d_fast_wgrad",
+            "",
+            "| case | fwd ours / torch | dx ours / torch | wgrad ours / torch | step ours / torch | "
+            "ratios fwd, dx, wgrad, step | torch wgrad max rel diff |",
+            "|---|---:|---:|---:|---:|---|---:|",
+        ]
+        for c in results["cases"]:
+            cells = [f"{c[f'fast_{p}']['median_ms']:.1f} / {c[f'torch_{p}']['median_ms']:.1f}"
+                     for p in ("fwd", "dx", "wgrad", "step")]
+            ratios = ", ".join(f"{c['torch_over_fast'][p]:.2f}" for p in ("fwd", "dx", "wgrad", "step"))
+            lines.append(f"| {c['name']} | {' | '.join(cells)} | {ratios} | {c['torch_wgrad_max_rel_diff']:.1e} |")
     return "\n".join(lines)
 
 
@@ -191,6 +282,8 @@ def main(argv=None) -> None:
     )
     parser.add_argument("--chunk-bytes", type=int, default=None,
                         help="override conv_vjp._CHUNK_BYTES (size of one im2col block)")
+    parser.add_argument("--torch", action="store_true",
+                        help="also time PyTorch's forward, input and kernel gradients of the same convolutions")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     args = parser.parse_args(argv)
