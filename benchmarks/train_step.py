@@ -553,13 +553,20 @@ def spawn(mode: str, opts: Options, *, env: dict[str, str] | None = None, timeou
     return result
 
 
-def spawn_released(mode: str, opts: Options, batch: int, *, timeout: float | None = None) -> dict[str, Any]:
-    """Time the released PyTorch code's ``mode`` ("train" / "infer") at the size of ``opts`` in a
-    child process (``benchmarks/released_pytorch.py``); its result, or ``{"error": ...}``."""
+def spawn_released(mode: str, opts: Options, ours: dict[str, Any], *, timeout: float | None = None) -> dict[str, Any]:
+    """Time the released PyTorch code's ``mode`` ("train" / "infer") in a child process
+    (``benchmarks/released_pytorch.py``) at the batch, size and base width of ``ours`` (our
+    result of that mode; where it failed, those of ``opts``, else the reference's); its
+    result, or ``{"error": ...}``."""
     script = Path(__file__).resolve().parent / "released_pytorch.py"
-    height = opts.height if opts.height is not None else REFERENCE["height"]
-    width = opts.width if opts.width is not None else REFERENCE["width"]
-    bc = opts.bc if opts.bc is not None else REFERENCE["bc"]
+    s = ours.get("setting")
+    if s is not None:
+        batch, height, width, bc = s["batch"], s["height"], s["width"], s["model"]["bc"]
+    else:
+        batch = opts.batch or 1
+        height = opts.height if opts.height is not None else REFERENCE["height"]
+        width = opts.width if opts.width is not None else REFERENCE["width"]
+        bc = opts.bc if opts.bc is not None else REFERENCE["bc"]
     runs = opts.runs if mode == "train" else opts.infer_runs
     env = dict(os.environ)
     if opts.released_glibc == "tuned":
@@ -700,8 +707,7 @@ def benchmark(
             if left is not None and left <= 0:
                 results[f"released_{mode}"] = {"mode": mode, "error": "no time left"}
                 continue
-            batch = results[mode].get("setting", {}).get("batch", opts.batch or 1)
-            results[f"released_{mode}"] = spawn_released(mode, opts, batch, timeout=left)
+            results[f"released_{mode}"] = spawn_released(mode, opts, results[mode], timeout=left)
     for key in ("train", "infer"):
         if key in results:
             derive(results[key], results.get("ceiling"), peak_tflops)

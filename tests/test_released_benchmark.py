@@ -107,6 +107,99 @@ def test_adamw_like_release_keeps_one_dimensional_parameters_out_of_weight_decay
     assert all(g["lr"] == 1e-3 for g in groups)
 
 
+# A stand-in for the released code with its interface (what the harness calls), tiny and
+# ours: GuideNet(norm_layer, guide, weight_ks, bc) returning pred / in_list / i_list, the
+# MSE_and_SCI loss, and a SmoothLoss whose rows-of-three view raises unless N*H*W % 3 == 0.
+FAKE_RELEASE = {
+    "models.py": """
+import torch
+import torch.nn as nn
+import encoding  # as the release does; only its nn.SyncBatchNorm is named
+
+
+class Guide(nn.Module):
+    pass
+
+
+class GuideNet(nn.Module):
+    def __init__(self, norm_layer=nn.BatchNorm2d, guide=None, weight_ks=3, bc=16):
+        super().__init__()
+        assert norm_layer is nn.BatchNorm2d and guide is Guide and weight_ks == 1
+        self.conv = nn.Conv2d(5, bc, 3, padding=1)
+        self.bn = norm_layer(bc)
+        self.out = nn.Conv2d(bc, 1, 1)
+        self.illu = nn.Conv2d(1, 1, 1)
+
+    def forward(self, img, gray, lidar):
+        i = torch.sigmoid(self.illu(gray)) + gray
+        pred = self.out(torch.relu(self.bn(self.conv(torch.cat([img, gray, lidar], 1)))))
+        return {"pred": pred, "in_list": [gray] * 3, "i_list": [i] * 3}
+""",
+    "criteria.py": """
+import torch.nn as nn
+from SCI_loss import SmoothLoss
+
+
+class MSE_and_SCI(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.smooth = SmoothLoss()
+
+    def forward(self, outputs, target, inlist, ilist):
+        loss = (((outputs - target) ** 2) * (target > 0)).mean()
+        for x, i in zip(inlist, ilist):
+            loss = loss + self.smooth(x, i)
+        return loss
+""",
+    "SCI_loss.py": """
+import torch.nn as nn
+
+
+class SmoothLoss(nn.Module):
+    def rgb2yCbCr(self, x):
+        rows = x.contiguous().view(-1, 3).cuda()
+        return rows.view(x.shape[0], 1, x.shape[2], x.shape[3])
+
+    def forward(self, x, illu):
+        return (self.rgb2yCbCr(x) - illu).abs().mean()
+""",
+    "enhancer.py": "",
+    "IAICD.py": "",
+}
+
+
+@pytest.fixture
+def fake_release(tmp_path):
+    for name, text in FAKE_RELEASE.items():
+        (tmp_path / name).write_text(text)
+    return tmp_path
+
+
+@pytest.mark.parametrize("mode", ["train", "infer"])
+def test_measure_runs_a_release_shaped_tree_on_the_cpu(fake_release, mode):
+    result = rp.measure(fake_release, mode, batch=1, height=320, width=640, bc=2, runs=2)
+    assert result["setting"] == {"batch": 1, "height": 320, "width": 640, "bc": 2, "dtype": "float32"}
+    assert result["runs"] == 2 and result["median_ms"] > 0
+    assert result["s_per_image"] == pytest.approx(result["median_ms"] / 1e3)
+    # 320 * 640 is not a multiple of 3: only the train step's loss needs the padded view.
+    assert result["sci_rows_padded"] is (mode == "train")
+    if mode == "train":
+        assert np.isfinite(result["last_loss"])
+
+
+def test_spawn_released_measures_at_our_setting(fake_release):
+    opts = tsb.Options(released_repo=str(fake_release), runs=1, infer_runs=1, released_glibc="tuned")
+    ours = {"setting": {"batch": 3, "height": 320, "width": 640, "model": {"bc": 2}}}
+    result = tsb.spawn_released("train", opts, ours, timeout=300)
+    assert "error" not in result, result
+    assert result["setting"] == {"batch": 3, "height": 320, "width": 640, "bc": 2, "dtype": "float32"}
+    assert result["sci_rows_padded"] is False  # 3 * 320 * 640 is a multiple of 3
+    assert result["GLIBC_TUNABLES"] == tsb.GLIBC_TUNED
+    failed = tsb.spawn_released("train", tsb.Options(released_repo=str(fake_release / "nowhere"), runs=1), ours,
+                                timeout=300)
+    assert "not the released LDCNet code" in failed["error"]
+
+
 def _ours(s_per_image: float, rss: float, bc: int = 16) -> dict:
     model = {"variant": "official", "bc": bc, "dtype": "float32", "param_dtype": "float32"}
     return {"setting": {"batch": 1, "height": 320, "width": 640, "model": model}, "platform": "cpu",
