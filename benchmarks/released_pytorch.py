@@ -103,12 +103,12 @@ def _install_encoding_stand_in(torch: Any) -> bool:
     ``encoding.nn.SyncBatchNorm`` from it at import (and its data-parallel wrappers in
     ``utils.py``, which this benchmark does not import). Returns whether it was needed."""
     try:
-        importlib.import_module("encoding")
-        return False
+        return bool(getattr(importlib.import_module("encoding"), "ldc_stand_in", False))
     except ImportError:
         pass
     encoding = types.ModuleType("encoding")
     encoding.nn = types.SimpleNamespace(SyncBatchNorm=torch.nn.BatchNorm2d)
+    encoding.ldc_stand_in = True
     sys.modules["encoding"] = encoding
     return True
 

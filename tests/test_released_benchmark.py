@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -183,6 +184,8 @@ def test_measure_runs_a_release_shaped_tree_on_the_cpu(fake_release, mode):
     assert result["s_per_image"] == pytest.approx(result["median_ms"] / 1e3)
     # 320 * 640 is not a multiple of 3: only the train step's loss needs the padded view.
     assert result["sci_rows_padded"] is (mode == "train")
+    # Our stand-in for PyTorch-Encoding is reported as such, in every call of a process.
+    assert result["encoding_stand_in"] is bool(getattr(sys.modules["encoding"], "ldc_stand_in", False))
     if mode == "train":
         assert np.isfinite(result["last_loss"])
 
