@@ -753,31 +753,28 @@ def markdown(results: dict[str, Any]) -> str:
         "| mode | compile (s) | median (ms) | min (ms) | images/s | s/image | GFLOP/image | GFLOP/s | % ceiling | CPU cores busy | peak memory (GiB) |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
-    for key, label in (("train", "train step"), ("infer", "inference")):
+    rows = (("train", "train step"), ("infer", "inference"),
+            ("released_train", "released PyTorch train step"), ("released_infer", "released PyTorch inference"))
+    for key, label in rows:
         part = results.get(key)
         if part is None:
             continue
         if "error" in part:
             lines.append(f"| {label} | failed: {part['error']} ||||||||||")
             continue
+        if key.startswith("released_"):  # no compile, FLOP count or ceiling of theirs
+            label += f" (torch {part['torch']}, {part['threads']} threads, GLIBC_TUNABLES={part['GLIBC_TUNABLES'] or '-'})"
+            images_per_s = part["setting"]["batch"] / (part["median_ms"] / 1e3)
+            compile_s, flops, memory = "-", "- | - | -", f"{part['peak_rss_gib']:.2f} (RSS)"
+        else:
+            images_per_s = part["images_per_s"]
+            compile_s = f"{part['compile_s']:.1f}"
+            flops = (f"{_fmt(part.get('gflop_per_image'), '.1f')} | {_fmt(part.get('achieved_gflops'), '.1f')} | "
+                     f"{_pct(part.get('fraction_of_ceiling'))}")
+            memory = _memory(part)
         lines.append(
-            f"| {label} | {part['compile_s']:.1f} | {part['median_ms']:.1f} | {part['min_ms']:.1f} | "
-            f"{part['images_per_s']:.3f} | {part['s_per_image']:.3f} | {_fmt(part.get('gflop_per_image'), '.1f')} | "
-            f"{_fmt(part.get('achieved_gflops'), '.1f')} | {_pct(part.get('fraction_of_ceiling'))} | "
-            f"{_fmt(part.get('cpu_cores_used'))} | {_memory(part)} |"
-        )
-    for key, label in (("released_train", "released PyTorch train step"), ("released_infer", "released PyTorch inference")):
-        part = results.get(key)
-        if part is None:
-            continue
-        if "error" in part:
-            lines.append(f"| {label} | failed: {part['error']} ||||||||||")
-            continue
-        n = part["setting"]["batch"]
-        lines.append(
-            f"| {label} (torch {part['torch']}, {part['threads']} threads, GLIBC_TUNABLES={part['GLIBC_TUNABLES'] or '-'}) | - | "
-            f"{part['median_ms']:.1f} | {part['min_ms']:.1f} | {n / (part['median_ms'] / 1e3):.3f} | {part['s_per_image']:.3f} | "
-            f"- | - | - | {_fmt(part.get('cpu_cores_used'))} | {part['peak_rss_gib']:.2f} (RSS) |"
+            f"| {label} | {compile_s} | {part['median_ms']:.1f} | {part['min_ms']:.1f} | {images_per_s:.3f} | "
+            f"{part['s_per_image']:.3f} | {flops} | {_fmt(part.get('cpu_cores_used'))} | {memory} |"
         )
     ceiling = results.get("ceiling")
     if ceiling and "error" not in ceiling:
