@@ -24,6 +24,12 @@ class PositionAttention(nnx.Module):
     ``energy = q * k`` (N, h, w, C), softmax over the h*w positions of each channel,
     ``out = gamma * conv1x1(f) * attention + f``. The released code fixes the
     pooling windows for a 320 x 640 input; here they cover whatever arrives.
+
+    A 1x1 convolution with bias is affine per pixel, so it commutes with the
+    mean: ``q`` and ``k`` are computed as ``conv1x1(mean_w(f))`` and
+    ``conv1x1(mean_h(f))``. Same value up to summation order, but two 1x1
+    convolutions of h + w pixels instead of h * w (with their gradients, about
+    2 % of the full-size network's convolution FLOPs; ``benchmarks/attention_pooling.py``).
     """
 
     def __init__(self, channels: int, *, dtype=None, param_dtype=jnp.float32, rngs: nnx.Rngs):
@@ -35,10 +41,11 @@ class PositionAttention(nnx.Module):
 
     def __call__(self, f: jax.Array) -> jax.Array:
         n, h, w, c = f.shape
-        q = jnp.mean(self.query(f), axis=2, keepdims=True)
-        k = jnp.mean(self.key(f), axis=1, keepdims=True)
+        q = self.query(jnp.mean(f, axis=2, keepdims=True))  # (N, h, 1, C)
+        k = self.key(jnp.mean(f, axis=1, keepdims=True))  # (N, 1, w, C)
         energy = (q * k).reshape(n, h * w, c)
-        attention = jax.nn.softmax(energy.astype(jnp.float32), axis=1).astype(f.dtype).reshape(n, h, w, c)
+        softmax_dtype = jnp.promote_types(energy.dtype, jnp.float32)  # at least float32
+        attention = jax.nn.softmax(energy.astype(softmax_dtype), axis=1).astype(f.dtype).reshape(n, h, w, c)
         return self.gamma[...].astype(f.dtype) * (self.value(f) * attention) + f
 
 

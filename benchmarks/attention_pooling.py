@@ -1,0 +1,161 @@
+"""Position attention: pooling after the query/key 1x1 convolutions (released) or before (ldc_jax).
+
+    python benchmarks/attention_pooling.py [--height 320 --width 640] [--bc 16] [--batch 1]
+        [--runs 5] [--out benchmarks/results/attention_pooling.json]
+
+The released PAM projects every pixel with the query and key 1x1 convolutions
+and then averages the projections over width (query) and height (key).
+``ldc_jax.models.fusion.PositionAttention`` averages first and projects the
+h + w pooled pixels, which is the same affine map applied in the other order.
+For each of LDCNet's four fusion levels (1/1 .. 1/8 of the input, 4bc .. 32bc
+channels, at the given input size) this times the whole attention block both
+ways, forward and forward+backward (gradients in the block's input and all of
+its parameters, as in training), checks that the two agree, and prints a
+markdown table. Each variant is compiled, run once, then the two are called in
+turn ``--runs`` times (load from other processes falls on both alike); the
+table gives medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks.common import write_results  # noqa: E402
+from ldc_jax.models.fusion import PositionAttention  # noqa: E402
+
+LEVELS = (1, 2, 4, 8)
+
+
+def conv_then_pool(att: PositionAttention, f: jax.Array) -> jax.Array:
+    """The released order: 1x1-project all h*w pixels, then pool (otherwise as ``att``)."""
+    n, h, w, c = f.shape
+    q = jnp.mean(att.query(f), axis=2, keepdims=True)
+    k = jnp.mean(att.key(f), axis=1, keepdims=True)
+    energy = (q * k).reshape(n, h * w, c)
+    attention = jax.nn.softmax(energy, axis=1).reshape(n, h, w, c)
+    return att.gamma[...] * (att.value(f) * attention) + f
+
+
+def pool_then_conv(att: PositionAttention, f: jax.Array) -> jax.Array:
+    return att(f)
+
+
+def _pair(forward, att: PositionAttention, f: jax.Array, cot: jax.Array):
+    graphdef, state = nnx.split(att)
+
+    def value(state, f):
+        return forward(nnx.merge(graphdef, state), f)
+
+    def loss(state, f):
+        return jnp.vdot(value(state, f), cot)
+
+    return (jax.jit(value), jax.jit(jax.grad(loss, argnums=(0, 1)))), (state, f)
+
+
+def _time_once(fn, args) -> float:
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    return time.perf_counter() - t0
+
+
+def measure_level(level: int, args: argparse.Namespace) -> dict[str, Any]:
+    """Both orders at one fusion level: agreement, compile times, medians (ms)."""
+    h, w, c = args.height // level, args.width // level, 4 * args.bc * level
+    att = PositionAttention(c, rngs=nnx.Rngs(args.seed))
+    att.gamma[...] = jnp.full((1,), 0.5)  # non-zero, so the attention term counts
+    r = np.random.default_rng(args.seed + level)
+    f = jnp.asarray(r.normal(size=(args.batch, h, w, c)), jnp.float32)
+    cot = jnp.asarray(r.normal(size=f.shape), jnp.float32)
+    variants = {"released (conv, then pool)": conv_then_pool, "ldc_jax (pool, then conv)": pool_then_conv}
+    built = {name: _pair(fn, att, f, cot) for name, fn in variants.items()}
+
+    row: dict[str, Any] = {"level": level, "shape": [args.batch, h, w, c], "variants": {}}
+    outputs = {}
+    for name, ((fwd, fb), call_args) in built.items():
+        compile_s = _time_once(fwd, call_args) + _time_once(fb, call_args)
+        outputs[name] = (fwd(*call_args), fb(*call_args))
+        row["variants"][name] = {"compile_s": compile_s, "fwd_ms": [], "fwd_bwd_ms": []}
+    (y_a, g_a), (y_b, g_b) = outputs.values()
+    scale = float(jnp.max(jnp.abs(y_a)))
+    row["max_rel_diff_value"] = float(jnp.max(jnp.abs(y_a - y_b))) / scale
+    row["max_rel_diff_grad"] = max(
+        float(jnp.max(jnp.abs(a - b)) / (jnp.max(jnp.abs(a)) + 1e-30))
+        for a, b in zip(jax.tree.leaves(g_a), jax.tree.leaves(g_b))
+    )
+    for _ in range(args.runs):
+        for name, ((fwd, fb), call_args) in built.items():
+            row["variants"][name]["fwd_ms"].append(1e3 * _time_once(fwd, call_args))
+            row["variants"][name]["fwd_bwd_ms"].append(1e3 * _time_once(fb, call_args))
+    for v in row["variants"].values():
+        v["fwd_median_ms"] = float(np.median(v["fwd_ms"]))
+        v["fwd_bwd_median_ms"] = float(np.median(v["fwd_bwd_ms"]))
+    return row
+
+
+def markdown(results: dict[str, Any]) -> str:
+    s = results["setting"]
+    lines = [
+        f"Position attention at LDCNet's fusion levels, input {s['batch']} x {s['height']} x {s['width']}, "
+        f"bc={s['bc']}, float32, {results['env']['device']} ({results['env']['cpu_count']} CPUs); "
+        f"median of {s['runs']}",
+        "",
+        "| level | block (N, h, w, C) | order | forward ms | fwd+bwd ms | max rel. diff (value, grads) |",
+        "|---|---|---|---:|---:|---|",
+    ]
+    for row in results["rows"]:
+        for i, (name, v) in enumerate(row["variants"].items()):
+            diff = f"{row['max_rel_diff_value']:.1e}, {row['max_rel_diff_grad']:.1e}" if i else ""
+            lines.append(f"| 1/{row['level']} | {tuple(row['shape'])} | {name} | {v['fwd_median_ms']:.1f} | "
+                         f"{v['fwd_bwd_median_ms']:.1f} | {diff} |")
+    total = {name: [sum(r["variants"][name][k] for r in results["rows"]) for k in ("fwd_median_ms", "fwd_bwd_median_ms")]
+             for name in results["rows"][0]["variants"]}
+    for name, (fwd, fb) in total.items():
+        lines.append(f"| all | | {name} | {fwd:.1f} | {fb:.1f} | |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--height", type=int, default=320)
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--bc", type=int, default=16)
+    p.add_argument("--batch", type=int, default=1)
+    p.add_argument("--runs", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
+    args = p.parse_args(argv)
+    if args.height % 8 or args.width % 8:
+        raise SystemExit(f"--height and --width must be multiples of 8 (the deepest level is 1/8), "
+                         f"got {args.height} x {args.width}")
+    results = {
+        "setting": vars(args) | {"out": str(args.out) if args.out else None},
+        "env": {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(),
+                "cpu_count": os.cpu_count(), "host": platform.node(), "jax": jax.__version__,
+                "loadavg_start": os.getloadavg()},
+        "rows": [],
+    }
+    for level in LEVELS:
+        results["rows"].append(measure_level(level, args))
+        print(f"  level 1/{level} done", flush=True)
+    results["env"]["loadavg_end"] = os.getloadavg()
+    print(markdown(results))
+    write_results(args.out, results)
+
+
+if __name__ == "__main__":
+    main()
