@@ -1,7 +1,7 @@
 """Position attention: pooling after the query/key 1x1 convolutions (released) or before (ldc_jax).
 
     python benchmarks/attention_pooling.py [--height 320 --width 640] [--bc 16] [--batch 1]
-        [--runs 5] [--out benchmarks/results/attention_pooling.json]
+        [--conv-impl xla|fast_wgrad] [--runs 5] [--out benchmarks/results/attention_pooling.json]
 
 The released PAM projects every pixel with the query and key 1x1 convolutions
 and then averages the projections over width (query) and height (key).
@@ -11,9 +11,9 @@ For each of LDCNet's four fusion levels (1/1 .. 1/8 of the input, 4bc .. 32bc
 channels, at the given input size) this times the whole attention block both
 ways, forward and forward+backward (gradients in the block's input and all of
 its parameters, as in training), checks that the two agree, and prints a
-markdown table. Each variant is compiled, run once, then the two are called in
-turn ``--runs`` times (load from other processes falls on both alike); the
-table gives medians.
+markdown table of medians. ``--conv-impl`` picks the 1x1 convolutions' function
+as ``LDCNetConfig.conv_impl`` does. Every function is compiled and run once,
+then all are called in turn ``--runs`` times (``common.interleaved_medians``).
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ import argparse
 import os
 import platform
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import write_results  # noqa: E402
+from benchmarks.common import interleaved_medians, write_results  # noqa: E402
 from ldc_jax.models.fusion import PositionAttention  # noqa: E402
 
 LEVELS = (1, 2, 4, 8)
@@ -67,16 +66,11 @@ def _pair(forward, att: PositionAttention, f: jax.Array, cot: jax.Array):
     return (jax.jit(value), jax.jit(jax.grad(loss, argnums=(0, 1)))), (state, f)
 
 
-def _time_once(fn, args) -> float:
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    return time.perf_counter() - t0
-
-
 def measure_level(level: int, args: argparse.Namespace) -> dict[str, Any]:
-    """Both orders at one fusion level: agreement, compile times, medians (ms)."""
+    """Both orders at one fusion level: their agreement and median times (ms)."""
     h, w, c = args.height // level, args.width // level, 4 * args.bc * level
     att = PositionAttention(c, rngs=nnx.Rngs(args.seed))
+    att.set_attributes(conv_impl=args.conv_impl, raise_if_not_found=False)
     att.gamma[...] = jnp.full((1,), 0.5)  # non-zero, so the attention term counts
     r = np.random.default_rng(args.seed + level)
     f = jnp.asarray(r.normal(size=(args.batch, h, w, c)), jnp.float32)
@@ -85,11 +79,7 @@ def measure_level(level: int, args: argparse.Namespace) -> dict[str, Any]:
     built = {name: _pair(fn, att, f, cot) for name, fn in variants.items()}
 
     row: dict[str, Any] = {"level": level, "shape": [args.batch, h, w, c], "variants": {}}
-    outputs = {}
-    for name, ((fwd, fb), call_args) in built.items():
-        compile_s = _time_once(fwd, call_args) + _time_once(fb, call_args)
-        outputs[name] = (fwd(*call_args), fb(*call_args))
-        row["variants"][name] = {"compile_s": compile_s, "fwd_ms": [], "fwd_bwd_ms": []}
+    outputs = {name: (fwd(*call_args), fb(*call_args)) for name, ((fwd, fb), call_args) in built.items()}
     (y_a, g_a), (y_b, g_b) = outputs.values()
     scale = float(jnp.max(jnp.abs(y_a)))
     row["max_rel_diff_value"] = float(jnp.max(jnp.abs(y_a - y_b))) / scale
@@ -97,13 +87,14 @@ def measure_level(level: int, args: argparse.Namespace) -> dict[str, Any]:
         float(jnp.max(jnp.abs(a - b)) / (jnp.max(jnp.abs(a)) + 1e-30))
         for a, b in zip(jax.tree.leaves(g_a), jax.tree.leaves(g_b))
     )
-    for _ in range(args.runs):
-        for name, ((fwd, fb), call_args) in built.items():
-            row["variants"][name]["fwd_ms"].append(1e3 * _time_once(fwd, call_args))
-            row["variants"][name]["fwd_bwd_ms"].append(1e3 * _time_once(fb, call_args))
-    for v in row["variants"].values():
-        v["fwd_median_ms"] = float(np.median(v["fwd_ms"]))
-        v["fwd_bwd_median_ms"] = float(np.median(v["fwd_bwd_ms"]))
+    calls = {}
+    for name, ((fwd, fb), call_args) in built.items():
+        calls[f"{name}/fwd"] = lambda fwd=fwd, a=call_args: jax.block_until_ready(fwd(*a))
+        calls[f"{name}/fwd_bwd"] = lambda fb=fb, a=call_args: jax.block_until_ready(fb(*a))
+    timed = interleaved_medians(calls, args.runs)
+    for name in built:
+        row["variants"][name] = {"fwd_median_ms": timed[f"{name}/fwd"]["median_ms"],
+                                 "fwd_bwd_median_ms": timed[f"{name}/fwd_bwd"]["median_ms"]}
     return row
 
 
@@ -111,7 +102,7 @@ def markdown(results: dict[str, Any]) -> str:
     s = results["setting"]
     lines = [
         f"Position attention at LDCNet's fusion levels, input {s['batch']} x {s['height']} x {s['width']}, "
-        f"bc={s['bc']}, float32, {results['env']['device']} ({results['env']['cpu_count']} CPUs); "
+        f"bc={s['bc']}, float32, conv_impl={s['conv_impl']}, {results['env']['device']} ({results['env']['cpu_count']} CPUs); "
         f"median of {s['runs']}",
         "",
         "| level | block (N, h, w, C) | order | forward ms | fwd+bwd ms | max rel. diff (value, grads) |",
@@ -135,6 +126,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--bc", type=int, default=16)
     p.add_argument("--batch", type=int, default=1)
+    p.add_argument("--conv-impl", default="xla", choices=["xla", "fast_wgrad"])
     p.add_argument("--runs", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=None, help="write the results as JSON here")

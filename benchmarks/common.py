@@ -52,3 +52,24 @@ def write_results(out: Path | None, results: Any) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=2, default=str) + "\n")
     print(f"wrote {out}")
+
+
+def interleaved_medians(calls: dict[str, Callable[[], None]], runs: int) -> dict[str, dict[str, float]]:
+    """Time each of ``calls`` (each blocking until its result is ready) once as a warm-up, then
+    all of them in turn ``runs`` times, so that load from other processes falls on each alike.
+    Returns ``{name: {"first_s", "median_ms", "min_ms"}}``."""
+    first = {}
+    for name, call in calls.items():
+        t0 = time.perf_counter()
+        call()
+        first[name] = time.perf_counter() - t0
+    times: dict[str, list[float]] = {name: [] for name in calls}
+    for _ in range(runs):
+        for name, call in calls.items():
+            t0 = time.perf_counter()
+            call()
+            times[name].append(1e3 * (time.perf_counter() - t0))
+    return {
+        name: {"first_s": first[name], "median_ms": statistics.median(t), "min_ms": min(t)}
+        for name, t in times.items()
+    }

@@ -11,6 +11,7 @@ import pytest
 from jax.test_util import check_grads
 
 from ldc_jax import ops
+from ldc_jax.ops import conv as conv_mod
 from ldc_jax.ops import conv_vjp
 from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad
 from tests.reference_ops import assert_close, max_rel
@@ -19,16 +20,26 @@ F64_TOL = 1e-10
 F32_RTOL = 1e-4
 
 
+def _xla_conv2d(x, k, *, stride=1, padding="SAME", dilation=1):
+    """``ops.conv2d``'s semantics always through ``lax.conv_general_dilated`` (also for 1x1
+    kernels, which ``ops.conv2d`` itself runs as a ``dot_general``)."""
+    strides, dilations = conv_mod._pair(stride, "stride"), conv_mod._pair(dilation, "dilation")
+    pads = conv_mod._explicit_padding(padding, tuple(k.shape[:2]), dilations)
+    return jax.lax.conv_general_dilated(
+        x, k, strides, pads, rhs_dilation=dilations, dimension_numbers=("NHWC", "HWIO", "NHWC")
+    )
+
+
 def _problem(rng, dtype, *, n, h, w, cin, cout, kernel, **conv_kw):
-    """x, w, the output cotangent g, and the reference (y, dx, dw) from jax.vjp of conv2d."""
+    """x, w, the output cotangent g, and the reference (y, dx, dw) from jax.vjp of XLA's convolution."""
     x = jnp.asarray(rng.standard_normal((n, h, w, cin)), dtype)
     k = jnp.asarray(rng.standard_normal((*kernel, cin, cout)), dtype)
-    y_shape = jax.eval_shape(lambda x, k: ops.conv2d(x, k, **conv_kw), x, k).shape
+    y_shape = jax.eval_shape(lambda x, k: _xla_conv2d(x, k, **conv_kw), x, k).shape
     g = jnp.asarray(rng.standard_normal(y_shape), dtype)
 
     @jax.jit
     def reference(x, k, g):
-        y, vjp = jax.vjp(lambda x, k: ops.conv2d(x, k, **conv_kw), x, k)
+        y, vjp = jax.vjp(lambda x, k: _xla_conv2d(x, k, **conv_kw), x, k)
         return (y, *vjp(g))
 
     return x, k, g, reference(x, k, g)
@@ -80,6 +91,8 @@ def test_matches_conv2d_float64(k, stride, dilation, padding, many_blocks):
         ((3, 3), 2, 1, "SAME", 21, 32),
         ((5, 5), 2, 2, "SAME", 24, 19),
         ((1, 1), 2, 1, "SAME", 9, 12),
+        ((1, 1), (2, 3), 1, ((1, -1), (-2, 2)), 9, 13),
+        ((1, 1), 1, 1, 2, 7, 8),
         ((7, 7), 1, 1, 3, 17, 22),
         ((3, 5), (1, 2), (2, 1), "SAME", 15, 18),
         ((2, 4), 2, 1, "VALID", 11, 10),
@@ -147,6 +160,14 @@ def test_custom_weight_gradient_is_used():
     assert n_convs(loss(ops.conv2d)) == (3, 0)
     convs, dots = n_convs(loss(conv2d_fast_wgrad))
     assert convs == 2 and dots >= 1
+
+
+@pytest.mark.parametrize("conv", [ops.conv2d, conv2d_fast_wgrad], ids=["conv2d", "fast_wgrad"])
+def test_pointwise_kernels_are_a_dot_general(conv):
+    """1x1 kernels run as a channel contraction: no convolution forward or backward."""
+    x, k = jnp.ones((1, 8, 8, 3)), jnp.ones((1, 1, 3, 4))
+    text = str(jax.make_jaxpr(jax.grad(lambda x, k: jnp.sum(conv(x, k, stride=2) ** 2), (0, 1)))(x, k))
+    assert "conv_general_dilated[" not in text and "dot_general[" in text
 
 
 def test_eager():

@@ -72,6 +72,38 @@ def _pair(v: int | Sequence[int], name: str) -> tuple[int, int]:
     return out  # type: ignore[return-value]
 
 
+def pointwise_conv(
+    x: jax.Array, w: jax.Array, strides: tuple[int, int], pads: str | Sequence[tuple[int, int]]
+) -> jax.Array:
+    """A 1x1 convolution written as what it is, a contraction over the channels.
+
+    XLA:CPU runs a 1x1 ``conv_general_dilated`` several times slower than the
+    same ``dot_general``, and its gradients more so (3-4x forward, 3-7x
+    forward+backward at 64-256 channels; ``benchmarks/pointwise_conv.py``).
+    Zero padding (negative crops) and the stride become a pad and a strided
+    slice, which give exactly the convolution's output grid.
+
+    Args:
+      x: (N, H, W, C_in).
+      w: (1, 1, C_in, C_out), cast to ``x``'s dtype.
+      strides: (sh, sw).
+      pads: ``"VALID"`` or ((top, bottom), (left, right)).
+
+    Returns:
+      (N, H', W', C_out) in ``x``'s dtype.
+    """
+    if w.shape[:2] != (1, 1):
+        raise ValueError(f"pointwise_conv needs a 1x1 kernel, got {tuple(w.shape)}")
+    if not isinstance(pads, str):
+        (pt, pb), (pl, pr) = pads
+        if (pt, pb, pl, pr) != (0, 0, 0, 0):
+            zero = jnp.zeros((), x.dtype)
+            x = jax.lax.pad(x, zero, ((0, 0, 0), (pt, pb, 0), (pl, pr, 0), (0, 0, 0)))
+    if strides != (1, 1):
+        x = x[:, :: strides[0], :: strides[1]]
+    return jax.lax.dot_general(x, w[0, 0].astype(x.dtype), (((3,), (0,)), ((), ())))
+
+
 def conv2d(
     x: jax.Array,
     w: jax.Array,
@@ -92,7 +124,8 @@ def conv2d(
       dilation: spacing between kernel taps.
 
     Returns:
-      (N, H', W', C_out) in the dtype of ``x``.
+      (N, H', W', C_out) in the dtype of ``x``. A 1x1 kernel goes through
+      ``pointwise_conv`` (same value up to summation order, faster on XLA:CPU).
     """
     _check_pair(x, w)
     strides = _pair(stride, "stride")
@@ -100,6 +133,8 @@ def conv2d(
     if isinstance(padding, str) and padding.upper() == "SAME":
         _check_odd(w)
     pads = _explicit_padding(padding, tuple(w.shape[:2]), dilations)
+    if w.shape[:2] == (1, 1):
+        return pointwise_conv(x, w, strides, pads)
     return jax.lax.conv_general_dilated(
         x,
         w.astype(x.dtype),

@@ -47,6 +47,7 @@ from ldc_jax.ops.conv import (
     _check_pair,
     _explicit_padding,
     _pair,
+    pointwise_conv,
 )
 
 # Target size in bytes of one block's stacked-tap matrix (rows of the output
@@ -212,7 +213,9 @@ def conv2d_fast_wgrad(
 
     Returns:
       (N, H', W', C_out) in the dtype of ``x``; its gradients are (N, H, W,
-      C_in) in ``x``'s dtype and (kh, kw, C_in, C_out) in ``w``'s dtype.
+      C_in) in ``x``'s dtype and (kh, kw, C_in, C_out) in ``w``'s dtype. A 1x1
+      kernel goes through ``ops.conv.pointwise_conv`` instead (a ``dot_general``,
+      differentiated by JAX; no custom VJP needed).
     """
     _check_pair(x, w)
     strides = _pair(stride, "stride")
@@ -223,6 +226,8 @@ def conv2d_fast_wgrad(
     if isinstance(pads, str):  # "VALID"
         pads = [(0, 0), (0, 0)]
     pads = tuple((int(lo), int(hi)) for lo, hi in pads)
+    if w.shape[:2] == (1, 1):  # a plain dot_general, whose own gradients are fast already
+        return pointwise_conv(x, w, strides, pads)
     return _conv(x, w, strides, pads, dilations)
 
 
