@@ -5,9 +5,11 @@
 
 For every case (one convolution, NHWC x HWIO) four jitted functions are timed:
 
-- ``xla wgrad``: ``jax.vjp`` of ``ops.conv2d`` with respect to the kernel only;
+- ``xla wgrad``: ``jax.vjp`` of XLA's convolution (``xla_conv2d``: ``ops.conv2d``'s
+  padding, always ``lax.conv_general_dilated``) with respect to the kernel only;
 - ``fast wgrad``: the same for ``conv2d_fast_wgrad`` (its unused input
-  gradient is dead code under ``jit``);
+  gradient is dead code under ``jit``; 1x1 kernels are a ``dot_general`` there,
+  as in ``ops.conv2d``);
 - ``xla step`` / ``fast step``: forward plus both gradients (``jax.vjp`` in x
   and w, then the pullback), i.e. what a training step spends on the layer.
 
@@ -72,6 +74,12 @@ CASES = {
 FUNCTIONS = ("xla_wgrad", "fast_wgrad", "xla_step", "fast_step")
 
 
+def xla_conv2d(x: jax.Array, w: jax.Array, *, stride: int) -> jax.Array:
+    """``ops.conv2d(x, w, stride=stride)`` (SAME, centred) as XLA's convolution for every kernel size."""
+    pads = [((k - 1) // 2, (k - 1) // 2) for k in w.shape[:2]]
+    return jax.lax.conv_general_dilated(x, w, (stride, stride), pads, dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+
 def _functions(stride: int):
     def wgrad(conv):
         def f(x, w, g):
@@ -87,9 +95,9 @@ def _functions(stride: int):
         return jax.jit(f)
 
     return {
-        "xla_wgrad": wgrad(ops.conv2d),
+        "xla_wgrad": wgrad(xla_conv2d),
         "fast_wgrad": wgrad(conv2d_fast_wgrad),
-        "xla_step": step(ops.conv2d),
+        "xla_step": step(xla_conv2d),
         "fast_step": step(conv2d_fast_wgrad),
     }
 

@@ -3,7 +3,7 @@
 
 from ldc_jax.ops.batch_norm import batch_norm_train
 from ldc_jax.ops.centre import NEIGHBOUR_OFFSETS, iaicd, neighbour_centre, normalise_affinity
-from ldc_jax.ops.conv import cdc, conv2d, conv_transpose2d, ricd_step, window_sum
+from ldc_jax.ops.conv import cdc, conv2d, conv_transpose2d, pointwise_conv, ricd_step, window_sum
 
 __all__ = [
     "NEIGHBOUR_OFFSETS",
@@ -14,6 +14,7 @@ __all__ = [
     "iaicd",
     "neighbour_centre",
     "normalise_affinity",
+    "pointwise_conv",
     "ricd_step",
     "window_sum",
 ]
