@@ -6,14 +6,18 @@
 The released PAM projects every pixel with the query and key 1x1 convolutions
 and then averages the projections over width (query) and height (key).
 ``ldc_jax.models.fusion.PositionAttention`` averages first and projects the
-h + w pooled pixels, which is the same affine map applied in the other order.
-For each of LDCNet's four fusion levels (1/1 .. 1/8 of the input, 4bc .. 32bc
-channels, at the given input size) this times the whole attention block both
-ways, forward and forward+backward (gradients in the block's input and all of
-its parameters, as in training), checks that the two agree, and prints a
-markdown table of medians. ``--conv-impl`` picks the 1x1 convolutions' function
-as ``LDCNetConfig.conv_impl`` does. Every function is compiled and run once,
-then all are called in turn ``--runs`` times (``common.interleaved_medians``).
+h + w pooled pixels, which is the same affine map applied in the other order,
+and computes the sums over one spatial axis (the pooling, and the gradient of
+the energy ``q * k``) with ``ldc_jax.ops.pooling``'s products with ones rather
+than XLA's reductions. Three variants, to separate the two changes: the
+released order; pooling first with ``jnp.mean`` and a broadcasting product;
+``PositionAttention`` itself. For each of LDCNet's four fusion levels (1/1 ..
+1/8 of the input, 4bc .. 32bc channels, at the given input size) each is timed
+forward and forward+backward (gradients in the block's input and all of its
+parameters, as in training) and compared with the released order; a markdown
+table of medians. ``--conv-impl`` picks the 1x1 convolutions' function as
+``LDCNetConfig.conv_impl`` does. Every function is compiled and run once, then
+all are called in turn ``--runs`` times (``common.interleaved_medians``).
 """
 
 from __future__ import annotations
@@ -41,17 +45,35 @@ LEVELS = (1, 2, 4, 8)
 
 
 def conv_then_pool(att: PositionAttention, f: jax.Array) -> jax.Array:
-    """The released order: 1x1-project all h*w pixels, then pool (otherwise as ``att``)."""
-    n, h, w, c = f.shape
+    """The released order: 1x1-project all h*w pixels, then pool (``jnp.mean``, broadcasting ``q * k``)."""
     q = jnp.mean(att.query(f), axis=2, keepdims=True)
     k = jnp.mean(att.key(f), axis=1, keepdims=True)
-    energy = (q * k).reshape(n, h * w, c)
-    attention = jax.nn.softmax(energy, axis=1).reshape(n, h, w, c)
+    return _attend(att, f, q * k)
+
+
+def pool_then_conv_jnp(att: PositionAttention, f: jax.Array) -> jax.Array:
+    """ldc_jax's order with the reductions XLA picks for ``jnp.mean`` and the product's gradient."""
+    q = att.query(jnp.mean(f, axis=2, keepdims=True))
+    k = att.key(jnp.mean(f, axis=1, keepdims=True))
+    return _attend(att, f, q * k)
+
+
+def _attend(att: PositionAttention, f: jax.Array, energy: jax.Array) -> jax.Array:
+    n, h, w, c = f.shape
+    attention = jax.nn.softmax(energy.reshape(n, h * w, c), axis=1).reshape(n, h, w, c)
     return att.gamma[...] * (att.value(f) * attention) + f
 
 
 def pool_then_conv(att: PositionAttention, f: jax.Array) -> jax.Array:
+    """``PositionAttention`` itself: pooled first, sums through ``ops.pooling``."""
     return att(f)
+
+
+VARIANTS = {
+    "released (conv, then pool)": conv_then_pool,
+    "pool, then conv (jnp sums)": pool_then_conv_jnp,
+    "ldc_jax (pool, then conv, ops.pooling sums)": pool_then_conv,
+}
 
 
 def _pair(forward, att: PositionAttention, f: jax.Array, cot: jax.Array):
@@ -67,7 +89,7 @@ def _pair(forward, att: PositionAttention, f: jax.Array, cot: jax.Array):
 
 
 def measure_level(level: int, args: argparse.Namespace) -> dict[str, Any]:
-    """Both orders at one fusion level: their agreement and median times (ms)."""
+    """Every variant at one fusion level: its agreement with the released order, median times (ms)."""
     h, w, c = args.height // level, args.width // level, 4 * args.bc * level
     att = PositionAttention(c, rngs=nnx.Rngs(args.seed))
     att.set_attributes(conv_impl=args.conv_impl, raise_if_not_found=False)
@@ -75,26 +97,27 @@ def measure_level(level: int, args: argparse.Namespace) -> dict[str, Any]:
     r = np.random.default_rng(args.seed + level)
     f = jnp.asarray(r.normal(size=(args.batch, h, w, c)), jnp.float32)
     cot = jnp.asarray(r.normal(size=f.shape), jnp.float32)
-    variants = {"released (conv, then pool)": conv_then_pool, "ldc_jax (pool, then conv)": pool_then_conv}
-    built = {name: _pair(fn, att, f, cot) for name, fn in variants.items()}
+    built = {name: _pair(fn, att, f, cot) for name, fn in VARIANTS.items()}
 
-    row: dict[str, Any] = {"level": level, "shape": [args.batch, h, w, c], "variants": {}}
+    row: dict[str, Any] = {"level": level, "shape": [args.batch, h, w, c], "variants": {name: {} for name in built}}
     outputs = {name: (fwd(*call_args), fb(*call_args)) for name, ((fwd, fb), call_args) in built.items()}
-    (y_a, g_a), (y_b, g_b) = outputs.values()
-    scale = float(jnp.max(jnp.abs(y_a)))
-    row["max_rel_diff_value"] = float(jnp.max(jnp.abs(y_a - y_b))) / scale
-    row["max_rel_diff_grad"] = max(
-        float(jnp.max(jnp.abs(a - b)) / (jnp.max(jnp.abs(a)) + 1e-30))
-        for a, b in zip(jax.tree.leaves(g_a), jax.tree.leaves(g_b))
-    )
+    y_ref, g_ref = outputs[next(iter(VARIANTS))]
+    for name, (y, g) in list(outputs.items())[1:]:
+        row["variants"][name].update({
+            "max_rel_diff_value": float(jnp.max(jnp.abs(y - y_ref)) / jnp.max(jnp.abs(y_ref))),
+            "max_rel_diff_grad": max(
+                float(jnp.max(jnp.abs(a - b)) / (jnp.max(jnp.abs(b)) + 1e-30))
+                for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(g_ref))
+            ),
+        })
     calls = {}
     for name, ((fwd, fb), call_args) in built.items():
         calls[f"{name}/fwd"] = lambda fwd=fwd, a=call_args: jax.block_until_ready(fwd(*a))
         calls[f"{name}/fwd_bwd"] = lambda fb=fb, a=call_args: jax.block_until_ready(fb(*a))
     timed = interleaved_medians(calls, args.runs)
     for name in built:
-        row["variants"][name] = {"fwd_median_ms": timed[f"{name}/fwd"]["median_ms"],
-                                 "fwd_bwd_median_ms": timed[f"{name}/fwd_bwd"]["median_ms"]}
+        row["variants"][name].update(fwd_median_ms=timed[f"{name}/fwd"]["median_ms"],
+                                     fwd_bwd_median_ms=timed[f"{name}/fwd_bwd"]["median_ms"])
     return row
 
 
@@ -109,8 +132,8 @@ def markdown(results: dict[str, Any]) -> str:
         "|---|---|---|---:|---:|---|",
     ]
     for row in results["rows"]:
-        for i, (name, v) in enumerate(row["variants"].items()):
-            diff = f"{row['max_rel_diff_value']:.1e}, {row['max_rel_diff_grad']:.1e}" if i else ""
+        for name, v in row["variants"].items():
+            diff = f"{v['max_rel_diff_value']:.1e}, {v['max_rel_diff_grad']:.1e}" if "max_rel_diff_value" in v else "reference"
             lines.append(f"| 1/{row['level']} | {tuple(row['shape'])} | {name} | {v['fwd_median_ms']:.1f} | "
                          f"{v['fwd_bwd_median_ms']:.1f} | {diff} |")
     total = {name: [sum(r["variants"][name][k] for r in results["rows"]) for k in ("fwd_median_ms", "fwd_bwd_median_ms")]

@@ -29,7 +29,9 @@ class PositionAttention(nnx.Module):
     mean: ``q`` and ``k`` are computed as ``conv1x1(mean_w(f))`` and
     ``conv1x1(mean_h(f))``. Same value up to summation order, but two 1x1
     convolutions of h + w pixels instead of h * w (with their gradients, about
-    2 % of the full-size network's convolution FLOPs; ``benchmarks/attention_pooling.py``).
+    2 % of the full-size network's convolution FLOPs). The pooling sums and the
+    energy's gradient go through ``ops.pooling``, which keeps them off XLA:CPU's
+    slow single-axis reductions (``benchmarks/attention_pooling.py``).
     """
 
     def __init__(self, channels: int, *, dtype=None, param_dtype=jnp.float32, rngs: nnx.Rngs):
@@ -41,9 +43,9 @@ class PositionAttention(nnx.Module):
 
     def __call__(self, f: jax.Array) -> jax.Array:
         n, h, w, c = f.shape
-        q = self.query(jnp.mean(f, axis=2, keepdims=True))  # (N, h, 1, C)
-        k = self.key(jnp.mean(f, axis=1, keepdims=True))  # (N, 1, w, C)
-        energy = (q * k).reshape(n, h * w, c)
+        q = self.query((ops.sum_over_width(f) / w)[:, :, None, :])  # (N, h, 1, C)
+        k = self.key((ops.sum_over_height(f) / h)[:, None, :, :])  # (N, 1, w, C)
+        energy = ops.row_column_product(q[:, :, 0], k[:, 0]).reshape(n, h * w, c)
         softmax_dtype = jnp.promote_types(energy.dtype, jnp.float32)  # at least float32
         attention = jax.nn.softmax(energy.astype(softmax_dtype), axis=1).astype(f.dtype).reshape(n, h, w, c)
         return self.gamma[...].astype(f.dtype) * (self.value(f) * attention) + f
