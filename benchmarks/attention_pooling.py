@@ -7,11 +7,12 @@ The released PAM projects every pixel with the query and key 1x1 convolutions
 and then averages the projections over width (query) and height (key).
 ``ldc_jax.models.fusion.PositionAttention`` averages first and projects the
 h + w pooled pixels, which is the same affine map applied in the other order,
-and computes the sums over one spatial axis (the pooling, and the gradient of
-the energy ``q * k``) with ``ldc_jax.ops.pooling``'s products with ones rather
-than XLA's reductions. Three variants, to separate the two changes: the
-released order; pooling first with ``jnp.mean`` and a broadcasting product;
-``PositionAttention`` itself. For each of LDCNet's four fusion levels (1/1 ..
+computes the sums over one spatial axis (the pooling, and the gradient of the
+energy ``q * k``) with ``ldc_jax.ops.pooling``'s products with ones rather
+than XLA's reductions, and takes the softmax over both spatial axes of the
+(N, h, w, C) energy rather than over a (N, h*w, C) reshape. Three variants, to
+separate the changes: the released order; pooling first with ``jnp.mean``, a
+broadcasting product and the reshaped softmax; ``PositionAttention`` itself. For each of LDCNet's four fusion levels (1/1 ..
 1/8 of the input, 4bc .. 32bc channels, at the given input size) each is timed
 forward and forward+backward (gradients in the block's input and all of its
 parameters, as in training) and compared with the released order; a markdown
@@ -65,14 +66,14 @@ def _attend(att: PositionAttention, f: jax.Array, energy: jax.Array) -> jax.Arra
 
 
 def pool_then_conv(att: PositionAttention, f: jax.Array) -> jax.Array:
-    """``PositionAttention`` itself: pooled first, sums through ``ops.pooling``."""
+    """``PositionAttention`` itself: pooled first, sums through ``ops.pooling``, 4-d softmax."""
     return att(f)
 
 
 VARIANTS = {
     "released (conv, then pool)": conv_then_pool,
     "pool, then conv (jnp sums)": pool_then_conv_jnp,
-    "ldc_jax (pool, then conv, ops.pooling sums)": pool_then_conv,
+    "ldc_jax (pool, then conv, ops.pooling sums, 4-d softmax)": pool_then_conv,
 }
 
 

@@ -24,7 +24,7 @@ def test_attention_pooling_variants_agree(tmp_path, capsys):
             assert v["max_rel_diff_value"] < 1e-5 and v["max_rel_diff_grad"] < 1e-4, (row["level"], name, v)
         assert all(v["fwd_median_ms"] > 0 and v["fwd_bwd_median_ms"] > 0 for v in row["variants"].values())
     table = capsys.readouterr().out
-    assert "| all | | ldc_jax (pool, then conv, ops.pooling sums) |" in table
+    assert "| all | | ldc_jax (pool, then conv, ops.pooling sums, 4-d softmax) |" in table
 
 
 def test_pointwise_conv_forms_agree(tmp_path, capsys):

@@ -31,7 +31,8 @@ class PositionAttention(nnx.Module):
     convolutions of h + w pixels instead of h * w (with their gradients, about
     2 % of the full-size network's convolution FLOPs). The pooling sums and the
     energy's gradient go through ``ops.pooling``, which keeps them off XLA:CPU's
-    slow single-axis reductions (``benchmarks/attention_pooling.py``).
+    slow single-axis reductions, and the softmax is taken over the two spatial
+    axes in place (``benchmarks/attention_pooling.py``).
     """
 
     def __init__(self, channels: int, *, dtype=None, param_dtype=jnp.float32, rngs: nnx.Rngs):
@@ -45,9 +46,11 @@ class PositionAttention(nnx.Module):
         n, h, w, c = f.shape
         q = self.query((ops.sum_over_width(f) / w)[:, :, None, :])  # (N, h, 1, C)
         k = self.key((ops.sum_over_height(f) / h)[:, None, :, :])  # (N, 1, w, C)
-        energy = ops.row_column_product(q[:, :, 0], k[:, 0]).reshape(n, h * w, c)
+        energy = ops.row_column_product(q[:, :, 0], k[:, 0])  # (N, h, w, C)
         softmax_dtype = jnp.promote_types(energy.dtype, jnp.float32)  # at least float32
-        attention = jax.nn.softmax(energy.astype(softmax_dtype), axis=1).astype(f.dtype).reshape(n, h, w, c)
+        # Over both spatial axes of the 4-d map: the same softmax as over a (N, h*w, C)
+        # reshape, whose gradient XLA:CPU runs about 10x slower.
+        attention = jax.nn.softmax(energy.astype(softmax_dtype), axis=(1, 2)).astype(f.dtype)
         return self.gamma[...].astype(f.dtype) * (self.value(f) * attention) + f
 
 
