@@ -49,7 +49,7 @@ class PositionAttention(nnx.Module):
         energy = ops.row_column_product(q[:, :, 0], k[:, 0])  # (N, h, w, C)
         softmax_dtype = jnp.promote_types(energy.dtype, jnp.float32)  # at least float32
         # Over both spatial axes of the 4-d map: the same softmax as over a (N, h*w, C)
-        # reshape, whose gradient XLA:CPU runs about 10x slower.
+        # reshape, whose gradient XLA:CPU runs several times slower.
         attention = jax.nn.softmax(energy.astype(softmax_dtype), axis=(1, 2)).astype(f.dtype)
         return self.gamma[...].astype(f.dtype) * (self.value(f) * attention) + f
 

@@ -77,9 +77,10 @@ def pointwise_conv(
 ) -> jax.Array:
     """A 1x1 convolution written as what it is, a contraction over the channels.
 
-    XLA:CPU runs a 1x1 ``conv_general_dilated`` several times slower than the
-    same ``dot_general``, and its gradients more so (3-4x forward, 3-7x
-    forward+backward at 64-256 channels; ``benchmarks/pointwise_conv.py``).
+    XLA:CPU runs a 1x1 ``conv_general_dilated`` slower than the same
+    ``dot_general``, and its gradients much slower (LDCNet's 1x1 layers at
+    full size: up to 3x forward, 3-7x forward+backward;
+    ``benchmarks/pointwise_conv.py``).
     Zero padding (negative crops) and the stride become a pad and a strided
     slice, which give exactly the convolution's output grid.
 
@@ -103,7 +104,7 @@ def pointwise_conv(
         x = x[:, :: strides[0], :: strides[1]]
     n, h, wd, c = x.shape
     # As a (pixels, C_in) @ (C_in, C_out) product: the kernel gradient JAX derives from it,
-    # x^T g over the flattened pixels, runs about 1.7x faster than over (N, H, W) axes.
+    # x^T g over the flattened pixels, ran faster here than one contracting (N, H, W) axes.
     y = jax.lax.dot_general(x.reshape(n * h * wd, c), w[0, 0].astype(x.dtype), (((1,), (0,)), ((), ())))
     return y.reshape(n, h, wd, w.shape[3])
 

@@ -2,10 +2,11 @@
 
 XLA:CPU hands reductions to YNNPACK, which is fast when every axis but the
 channels is reduced (``sum over H, W`` of an (N, H, W, C) map) but several
-times slower when one spatial axis stays (``sum over W`` keeping (N, H, C)):
-``benchmarks/attention_pooling.py`` measures both. The same sums written as
-batched matrix-vector products with a vector of ones run at memory speed, so
-``sum_over_width`` / ``sum_over_height`` are those products. Their gradients
+times slower when one spatial axis stays (``sum over W`` keeping (N, H, C)).
+The same sums written as batched matrix-vector products with a vector of
+ones run several times faster, so ``sum_over_width`` / ``sum_over_height``
+are those products (their effect on the position attention:
+``benchmarks/attention_pooling.py``). Their gradients
 are broadcasts. ``row_column_product`` is the attention's energy ``q * k`` as
 a ``custom_vjp`` whose backward sums go the same way (autodiff of the
 broadcasting product would give the slow reductions).
