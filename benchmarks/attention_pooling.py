@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import interleaved_medians, write_results  # noqa: E402
+from benchmarks.common import interleaved_medians, max_rel_diff, write_results  # noqa: E402
 from ldc_jax.models.fusion import PositionAttention  # noqa: E402
 
 LEVELS = (1, 2, 4, 8)
@@ -77,7 +77,7 @@ VARIANTS = {
 }
 
 
-def _pair(forward, att: PositionAttention, f: jax.Array, cot: jax.Array):
+def _value_and_grad_fns(forward, att: PositionAttention, f: jax.Array, cot: jax.Array):
     graphdef, state = nnx.split(att)
 
     def value(state, f):
@@ -98,18 +98,15 @@ def measure_level(level: int, args: argparse.Namespace) -> dict[str, Any]:
     r = np.random.default_rng(args.seed + level)
     f = jnp.asarray(r.normal(size=(args.batch, h, w, c)), jnp.float32)
     cot = jnp.asarray(r.normal(size=f.shape), jnp.float32)
-    built = {name: _pair(fn, att, f, cot) for name, fn in VARIANTS.items()}
+    built = {name: _value_and_grad_fns(fn, att, f, cot) for name, fn in VARIANTS.items()}
 
     row: dict[str, Any] = {"level": level, "shape": [args.batch, h, w, c], "variants": {name: {} for name in built}}
     outputs = {name: (fwd(*call_args), fb(*call_args)) for name, ((fwd, fb), call_args) in built.items()}
     y_ref, g_ref = outputs[next(iter(VARIANTS))]
     for name, (y, g) in list(outputs.items())[1:]:
         row["variants"][name].update({
-            "max_rel_diff_value": float(jnp.max(jnp.abs(y - y_ref)) / jnp.max(jnp.abs(y_ref))),
-            "max_rel_diff_grad": max(
-                float(jnp.max(jnp.abs(a - b)) / (jnp.max(jnp.abs(b)) + 1e-30))
-                for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(g_ref))
-            ),
+            "max_rel_diff_value": max_rel_diff(y, y_ref),
+            "max_rel_diff_grad": max(max_rel_diff(a, b) for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(g_ref))),
         })
     calls = {}
     for name, ((fwd, fb), call_args) in built.items():

@@ -1,5 +1,6 @@
 """Shared by the benchmark scripts (no JAX here, so a PyTorch child can use it too): timing a
-call, the process's peak RSS, writing a run's results as JSON."""
+call or several interleaved, the process's peak RSS, relative differences, writing a run's
+results as JSON."""
 
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 GIB = 2.0**30
 
@@ -73,3 +76,9 @@ def interleaved_medians(calls: dict[str, Callable[[], None]], runs: int) -> dict
         name: {"first_s": first[name], "median_ms": statistics.median(t), "min_ms": min(t)}
         for name, t in times.items()
     }
+
+
+def max_rel_diff(a: Any, ref: Any) -> float:
+    """``max |a - ref| / max |ref|`` in float64 (arrays of any library that NumPy can read)."""
+    a, ref = np.asarray(a, np.float64), np.asarray(ref, np.float64)
+    return float(np.max(np.abs(a - ref)) / max(float(np.max(np.abs(ref))), 1e-30))

@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -49,7 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import write_results  # noqa: E402
+from benchmarks.common import interleaved_medians, max_rel_diff, write_results  # noqa: E402
 from ldc_jax import ops  # noqa: E402
 from ldc_jax.ops import conv_vjp  # noqa: E402
 from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad  # noqa: E402
@@ -155,19 +154,8 @@ def run_case(name: str, spec, dtype, runs: int, seed: int = 0, with_torch: bool 
     if with_torch:
         calls.update(_torch_functions(np.asarray(x), np.asarray(kern), np.asarray(g), stride))
     outs = {key: call() for key, call in calls.items()}  # warm-up
-    b = np.asarray(outs["xla_wgrad"], np.float64)
-
-    def rel_diff(a) -> float:
-        return float(np.max(np.abs(np.asarray(a, np.float64) - b)) / np.max(np.abs(b)))
-
-    wgrad_rel_diff = rel_diff(outs["fast_wgrad"])
-
-    times = {key: [] for key in calls}
-    for _ in range(runs):
-        for key, call in calls.items():
-            start = time.perf_counter()
-            call()
-            times[key].append(time.perf_counter() - start)
+    wgrad_rel_diff = max_rel_diff(outs["fast_wgrad"], outs["xla_wgrad"])
+    timed = interleaved_medians(calls, runs)
 
     result = {
         "name": name,
@@ -177,21 +165,21 @@ def run_case(name: str, spec, dtype, runs: int, seed: int = 0, with_torch: bool 
         "wgrad_max_rel_diff": wgrad_rel_diff,
     }
     if with_torch:
-        result["torch_wgrad_max_rel_diff"] = rel_diff(outs["torch_wgrad"].numpy().transpose(2, 3, 1, 0))
+        result["torch_wgrad_max_rel_diff"] = max_rel_diff(
+            outs["torch_wgrad"].numpy().transpose(2, 3, 1, 0), outs["xla_wgrad"])
         result["torch_max_rel_diff"] = {
-            part: float(np.max(np.abs(outs[f"torch_{part}"].numpy().transpose(0, 2, 3, 1) - np.asarray(outs[f"fast_{part}"])))
-                        / np.max(np.abs(np.asarray(outs[f"fast_{part}"]))))
+            part: max_rel_diff(outs[f"torch_{part}"].numpy().transpose(0, 2, 3, 1), outs[f"fast_{part}"])
             for part in ("fwd", "dx")
         }
         result["torch_max_rel_diff"]["wgrad"] = result["torch_wgrad_max_rel_diff"]
     for key in calls:
-        med = statistics.median(times[key])
+        med_ms = timed[key]["median_ms"]
         key_flops = 3 * flops if key.endswith("step") else flops
         result[key] = {
             "compile_s": compile_s.get(key),
-            "median_ms": 1e3 * med,
-            "min_ms": 1e3 * min(times[key]),
-            "gflops": key_flops / med / 1e9,
+            "median_ms": med_ms,
+            "min_ms": timed[key]["min_ms"],
+            "gflops": key_flops / med_ms / 1e6,
             "runs": runs,
         }
     result["wgrad_speedup"] = result["xla_wgrad"]["median_ms"] / result["fast_wgrad"]["median_ms"]

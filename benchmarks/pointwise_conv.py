@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import interleaved_medians, write_results  # noqa: E402
+from benchmarks.common import interleaved_medians, max_rel_diff, write_results  # noqa: E402
 from ldc_jax.ops.conv import pointwise_conv  # noqa: E402
 
 # (what, input H, W, C_in, C_out, stride) in the full-size model.
@@ -68,8 +68,8 @@ def measure_case(case: tuple, scale: int, runs: int, seed: int) -> dict[str, Any
             jax.jit(lambda x, k, g, conv=conv: jax.vjp(lambda x, k: conv(x, k, stride), x, k)[1](g)),
         )
     (fa, ba), (fb, bb) = fns.values()
-    rel = lambda a, b: float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(a)))  # noqa: E731
-    agree = max(rel(fa(x, k), fb(x, k)), *(rel(a, b) for a, b in zip(ba(x, k, g), bb(x, k, g))))
+    agree = max(max_rel_diff(fb(x, k), fa(x, k)),
+                *(max_rel_diff(b, a) for a, b in zip(ba(x, k, g), bb(x, k, g))))
     calls = {}
     for name, (fwd, bwd) in fns.items():
         calls[f"{name}/fwd"] = lambda fwd=fwd: jax.block_until_ready(fwd(x, k))
