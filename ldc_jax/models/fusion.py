@@ -28,8 +28,7 @@ class PositionAttention(nnx.Module):
     A 1x1 convolution with bias is affine per pixel, so it commutes with the
     mean: ``q`` and ``k`` are computed as ``conv1x1(mean_w(f))`` and
     ``conv1x1(mean_h(f))``. Same value up to summation order, but two 1x1
-    convolutions of h + w pixels instead of h * w (with their gradients, about
-    2 % of the full-size network's convolution FLOPs). The pooling sums and the
+    convolutions of h + w pixels instead of h * w. The pooling sums and the
     energy's gradient go through ``ops.pooling``, which keeps them off XLA:CPU's
     slow single-axis reductions, and the softmax is taken over the two spatial
     axes in place (``benchmarks/attention_pooling.py``).
