@@ -69,7 +69,6 @@ import json
 import os
 import platform
 import re
-import statistics
 import sys
 import tempfile
 import time
@@ -86,7 +85,7 @@ import numpy as np  # noqa: E402
 from flax import nnx  # noqa: E402
 
 from benchmarks.model_forward import make_batch  # noqa: E402
-from benchmarks.common import write_results  # noqa: E402
+from benchmarks.common import cpu_description, interleaved_medians, write_results  # noqa: E402
 from ldc_jax import ops  # noqa: E402
 from ldc_jax.losses import ldcnet_loss  # noqa: E402
 from ldc_jax.models import layers  # noqa: E402
@@ -282,18 +281,14 @@ def time_pair(fwd, fargs, fb, bargs, runs: int) -> dict:
         t0 = time.perf_counter()
         c = f.lower(*a).compile()
         res[f"{name}_compile_s"] = time.perf_counter() - t0
-        jax.block_until_ready(c(*a))
         compiled[name] = (c, a)
         res[f"{name}_gflop"] = (_flops(c) or 0.0) / 1e9
-    times = {"fwd": [], "fwd_bwd": []}
-    for _ in range(runs):
-        for name, (c, a) in compiled.items():
-            t = time.perf_counter()
-            jax.block_until_ready(c(*a))
-            times[name].append(1e3 * (time.perf_counter() - t))
-    for name, ts in times.items():
-        res[f"{name}_ms"] = min(ts)
-        res[f"{name}_median_ms"] = statistics.median(ts)
+    timed = interleaved_medians(
+        {name: (lambda c=c, a=a: jax.block_until_ready(c(*a))) for name, (c, a) in compiled.items()}, runs
+    )
+    for name, t in timed.items():
+        res[f"{name}_ms"] = t["min_ms"]
+        res[f"{name}_median_ms"] = t["median_ms"]
     res["ratio"] = res["fwd_bwd_ms"] / res["fwd_ms"]
     res["_compiled_fb"] = compiled["fwd_bwd"]
     return res
@@ -412,7 +407,7 @@ def run(args) -> dict:
         "setting": {"height": args.height, "width": args.width, "batch": args.batch, "bc": args.bc,
                     "conv_transpose": args.conv_transpose, "conv_impl": args.conv_impl,
                     "runs": args.runs, "dtype": "float32"},
-        "env": {"host": platform.node(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
+        "env": {"host": platform.node(), "cpu_count": os.cpu_count(), **cpu_description(), "jax": jax.__version__,
                 "backend": jax.default_backend(), "loadavg_start": os.getloadavg(),
                 "XLA_FLAGS": os.environ.get("XLA_FLAGS")},
         "rows": {},

@@ -5,6 +5,7 @@ results as JSON."""
 from __future__ import annotations
 
 import json
+import platform
 import resource
 import statistics
 import time
@@ -15,6 +16,32 @@ from typing import Any
 import numpy as np
 
 GIB = 2.0**30
+
+# Widest first: the first of these that /proc/cpuinfo lists names the machine's vector ISA.
+_VECTOR_ISAS = ("avx512f", "avx2", "avx", "sse4_2", "sve", "asimd")
+
+
+def cpu_description(cpuinfo: str | None = None) -> dict[str, str | None]:
+    """``{"cpu_model": ..., "cpu_vector_isa": ...}`` from Linux's ``/proc/cpuinfo``
+    (``cpuinfo``: its text, for tests), None where it does not say.
+
+    Recorded with every benchmark because the same 2-core VM has been an AVX-512 Intel and
+    an AVX2 AMD machine on different days, with a 3x different matmul ceiling, so timings
+    taken on different days compare only where these agree."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            cpuinfo = ""
+    fields: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        key, sep, value = line.partition(":")
+        if sep:
+            fields.setdefault(key.strip(), value.strip())
+    model = fields.get("model name") or platform.processor() or None
+    flags = set((fields.get("flags") or fields.get("Features") or "").split())
+    isa = next((name for name in _VECTOR_ISAS if name in flags), None)
+    return {"cpu_model": model, "cpu_vector_isa": isa}
 
 
 def peak_rss_gib() -> float:

@@ -75,6 +75,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.num_devices = 0  # 0: all devices
     c.train.remat = False  # recompute each LDCNet segment in the backward pass: less activation memory
     c.train.remat_impl = "tied"  # "tied" (custom_vjp; XLA:CPU keeps it) or "checkpoint" (nnx.remat)
+    # which segments remat recomputes: "*" (all 22), fnmatch patterns over
+    # ldc_jax.models.ldcnet.REMAT_SEGMENTS, or "level<=1/N" (the 1/1 .. 1/N ones)
+    c.train.remat_segments = "*"
     # XLA options for the train step's jit, "name=value,...": ldc_jax/xla_options.py
     c.train.compiler_options = ""
     c.train.debug_exit_after = 0  # tests: hard exit after saving this step

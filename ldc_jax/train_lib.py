@@ -52,7 +52,8 @@ def build(config: Any, *, mesh: jax.sharding.Mesh | None = None) -> dict[str, An
     rep, bat = sharding.replicated(mesh), sharding.batch_sharding(mesh)
     step = jax.jit(
         ts.make_train_step(graphdef_train, tx, config.loss, schedule=schedule, remat=config.train.remat,
-                           remat_impl=config.train.get("remat_impl", "tied")),
+                           remat_impl=config.train.get("remat_impl", "tied"),
+                           remat_segments=config.train.get("remat_segments", "*")),
         in_shardings=(rep, bat, rep), out_shardings=(rep, rep), donate_argnums=0,
         compiler_options=parse_compiler_options(config.train.get("compiler_options", "")) or None,
     )

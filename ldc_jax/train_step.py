@@ -25,7 +25,7 @@ import optax
 from flax import nnx, struct
 
 from ldc_jax import losses
-from ldc_jax.models.ldcnet import LDCNet, LDCNetConfig
+from ldc_jax.models.ldcnet import LDCNet, LDCNetConfig, select_remat_segments
 
 Batch = dict[str, jax.Array]
 
@@ -84,6 +84,7 @@ def make_train_step(
     axis_name: str | None = None,
     remat: bool = False,
     remat_impl: str = "tied",
+    remat_segments: str = "*",
     compute_loss: Callable[[nnx.Module, Batch], dict[str, jax.Array]] | None = None,
 ) -> Callable[[TrainState, Batch, jax.Array], tuple[TrainState, dict[str, jax.Array]]]:
     """Build ``train_step(state, batch, rng) -> (state, metrics)``.
@@ -103,10 +104,14 @@ def make_train_step(
     (``nnx.remat``). XLA:CPU merges ``"checkpoint"``'s recomputation back into
     the forward, so there it saves nothing; ``"tied"`` it keeps
     (``benchmarks/remat_memory.py``, README "Recomputation that XLA:CPU keeps").
+    ``remat_segments`` picks which segments are recomputed
+    (``models.ldcnet.select_remat_segments``: ``"*"`` all, or patterns such as
+    ``"level<=1/2"``); fewer keeps more memory and saves recomputation.
     """
 
     if remat and remat_impl not in ("tied", "checkpoint"):
         raise ValueError(f"remat_impl must be 'tied' or 'checkpoint', got {remat_impl!r}")
+    segments = select_remat_segments(remat_segments) if remat else None
 
     def ldcnet_objective(model: nnx.Module, batch: Batch) -> dict[str, jax.Array]:
         out = model(batch["rgb"], batch["gray"], batch["sparse"])
@@ -124,6 +129,7 @@ def make_train_step(
             model = nnx.merge(graphdef, params, batch_stats)
             if remat:
                 model.set_attributes(remat=remat_impl, raise_if_not_found=False)
+                model.set_attributes(remat_segments=segments, raise_if_not_found=False)
             terms = (compute_loss or ldcnet_objective)(model, batch)
             return terms["total"], (terms, nnx.state(model, nnx.BatchStat))
 

@@ -12,7 +12,7 @@ from flax import nnx
 from jax import lax
 
 from ldc_jax import losses
-from ldc_jax.models.ldcnet import LDCNet, LDCNetConfig
+from ldc_jax.models.ldcnet import REMAT_SEGMENTS, LDCNet, LDCNetConfig, select_remat_segments
 from ldc_jax.models.remat import tied_remat
 
 
@@ -110,7 +110,7 @@ def test_tied_remat_stays_finite_when_the_first_cotangent_is_not():
     np.testing.assert_array_equal(np.asarray(g_tied), np.asarray(g_plain))  # [inf, 4, 6]
 
 
-def _residual_bytes_grads_and_stats(remat):
+def _residual_bytes_grads_and_stats(remat, segments=None):
     """Bytes of what ``jax.vjp`` of the loss keeps for its backward pass, the gradients and
     the updated BN statistics."""
     model = LDCNet(LDCNetConfig(bc=2), rngs=nnx.Rngs(0))
@@ -122,7 +122,7 @@ def _residual_bytes_grads_and_stats(remat):
 
     def loss(p):
         m = nnx.merge(graphdef, p, jax.tree.map(jnp.asarray, stats))
-        m.remat = remat
+        m.remat, m.remat_segments = remat, segments
         total = losses.ldcnet_loss(m(batch["rgb"], batch["gray"], batch["sparse"]), gt)["total"]
         return total, nnx.state(m, nnx.BatchStat)
 
@@ -167,3 +167,49 @@ def test_train_step_rejects_an_unknown_remat_impl():
     graphdef, _, _ = ts.split_model(ts.abstract_model(LDCNetConfig(bc=2)), train=True)
     with pytest.raises(ValueError, match="remat_impl"):
         ts.make_train_step(graphdef, optax.sgd(0.1), None, remat=True, remat_impl="offload")
+
+
+def test_remat_segment_names_follow_the_forward_and_patterns_pick_them():
+    names = list(REMAT_SEGMENTS)
+    assert len(names) == 22 and names[0] == "img_encoder.0" and names[-1] == "depth_decoder.3"
+    assert select_remat_segments("*") == tuple(names)
+    full_res = ("img_encoder.0", "img_decoder.3", "depth_encoder.0", "fusion.0", "depth_decoder.3")
+    assert select_remat_segments("*encoder.0, fusion.0 ,*decoder.3") == full_res
+    assert select_remat_segments("level<=1/1") == full_res
+    half = select_remat_segments("level<=1/2")
+    assert len(half) == 10 and set(full_res) < set(half) and "fusion.1" in half and "fusion.2" not in half
+    assert select_remat_segments("fusion.*,level<=1/1") == (
+        "img_encoder.0", "img_decoder.3", "depth_encoder.0", "fusion.0", "fusion.1", "fusion.2", "fusion.3",
+        "depth_decoder.3",
+    )
+
+
+@pytest.mark.parametrize("spec", ["", "encoder.0", "level<=half", "fusion.9"])
+def test_remat_segment_specs_that_pick_nothing_are_rejected(spec):
+    with pytest.raises(ValueError, match="remat segment|remat_segments"):
+        select_remat_segments(spec)
+
+
+def test_ldcnet_recomputes_only_the_chosen_segments(plain_ldcnet):
+    kept_plain, grads_plain, _ = plain_ldcnet
+    kept_all, _, _ = _residual_bytes_grads_and_stats("tied")
+    kept_full_res, grads, _ = _residual_bytes_grads_and_stats("tied", select_remat_segments("level<=1/1"))
+    deep = tuple(n for n, level in REMAT_SEGMENTS.items() if int(level[2:]) >= 4)
+    assert len(deep) == 12
+    kept_deep, _, _ = _residual_bytes_grads_and_stats("tied", deep)
+    # Recomputing only the five 1/1 segments keeps less than no remat and more than all 22.
+    assert kept_all < kept_full_res < kept_plain, (kept_all, kept_full_res, kept_plain)
+    # The five full-resolution segments hold more activations than the twelve at 1/4 and coarser.
+    assert kept_full_res < kept_deep, (kept_full_res, kept_deep)
+    for a, b in zip(jax.tree.leaves(grads_plain), jax.tree.leaves(grads)):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-4, atol=1e-6)
+
+
+def test_train_step_rejects_a_remat_segment_pattern_that_matches_nothing():
+    import optax
+
+    from ldc_jax import train_step as ts
+
+    graphdef, _, _ = ts.split_model(ts.abstract_model(LDCNetConfig(bc=2)), train=True)
+    with pytest.raises(ValueError, match="fusions.0"):
+        ts.make_train_step(graphdef, optax.sgd(0.1), None, remat=True, remat_segments="fusions.0")

@@ -9,6 +9,7 @@ H and W must be multiples of ``16 * first_stride`` (or are padded, see
 from __future__ import annotations
 
 import dataclasses
+import fnmatch
 from collections.abc import Mapping
 from typing import Any, Literal
 
@@ -128,6 +129,53 @@ def preset(name: str, **overrides: Any) -> LDCNetConfig:
     return LDCNetConfig(**{**PRESETS[name], **overrides})
 
 
+# The segments ``LDCNet`` can recompute in the backward pass (grouped by module, in
+# forward order within each), with the resolution of each one's output relative to
+# ``first_stride``. Widths at most double a level while pixels fall 4x, so the finest segments
+# hold most of the activations for a small share of the FLOPs (README, "Recomputing
+# only the full-resolution segments").
+REMAT_SEGMENTS: dict[str, str] = {
+    **{f"img_encoder.{k}": f"1/{2**k}" for k in range(5)},
+    **{f"img_decoder.{k}": f"1/{2 ** (3 - k)}" for k in range(4)},
+    **{f"depth_encoder.{k}": f"1/{2**k}" for k in range(5)},
+    **{f"fusion.{k}": f"1/{2**k}" for k in range(4)},
+    **{f"depth_decoder.{k}": f"1/{2 ** (3 - k)}" for k in range(4)},
+}
+
+
+def select_remat_segments(spec: str) -> tuple[str, ...]:
+    """The ``REMAT_SEGMENTS`` names that ``spec`` picks, in that dict's order.
+
+    ``spec`` is a comma-separated list of shell-style patterns over the names
+    (``fnmatch``: ``"*"`` is all 22; ``"*encoder.0,fusion.0,*decoder.3"`` is the
+    full-resolution ones), or ``"level<=1/2"``-style resolution filters
+    (``level<=1/N``: every segment whose output is at 1/N or finer).
+
+    Raises:
+      ValueError: an empty spec, or a pattern or filter that picks no segment
+        (the message lists the names).
+    """
+    chosen: set[str] = set()
+    entries = [e.strip() for e in spec.split(",") if e.strip()]
+    if not entries:
+        raise ValueError("train.remat_segments is empty; use '*' for all segments or list patterns")
+    for entry in entries:
+        if entry.startswith("level<="):
+            denom = entry.removeprefix("level<=").strip().removeprefix("1/")
+            if not denom.isdigit():
+                raise ValueError(f"remat segment filter {entry!r} is not of the form level<=1/N")
+            picked = {n for n, lvl in REMAT_SEGMENTS.items() if int(lvl[2:]) <= int(denom)}
+        else:
+            picked = set(fnmatch.filter(REMAT_SEGMENTS, entry))
+        if not picked:
+            raise ValueError(
+                f"remat segment pattern {entry!r} matches none of LDCNet's segments: "
+                f"{', '.join(REMAT_SEGMENTS)}"
+            )
+        chosen |= picked
+    return tuple(n for n in REMAT_SEGMENTS if n in chosen)
+
+
 def _make_fusion(cfg: LDCNetConfig, channels: int, level: int, kw: dict) -> nnx.Module:
     kind = cfg.resolved_fusion
     if kind in ("iaicd", "iaicd_paper"):
@@ -194,16 +242,20 @@ class LDCNet(nnx.Module):
         self.out_conv = Conv(2 * bc, 1, 3, use_bias=True, **kw)
         if cfg.conv_impl != "xla":
             self.set_attributes(conv_impl=cfg.conv_impl, raise_if_not_found=False)
-        # Train-time switch (``train.remat`` / ``train.remat_impl``, set by
-        # ``train_step.make_train_step``): False, or how every encoder layer, decoder
-        # step and fusion is recomputed in the backward pass, "checkpoint" (True) or "tied".
+        # Train-time switches (``train.remat`` / ``train.remat_impl`` /
+        # ``train.remat_segments``, set by ``train_step.make_train_step``): False, or how
+        # the encoder layers, decoder steps and fusions are recomputed in the backward
+        # pass, "checkpoint" (True) or "tied"; and which of them (``REMAT_SEGMENTS``
+        # names; None: all).
         self.remat: bool | str = False
+        self.remat_segments: tuple[str, ...] | None = None
 
-    def _segment(self, module: nnx.Module, *args: jax.Array) -> jax.Array:
-        """``module(*args)``; with ``remat``, the backward pass keeps only the segment's
-        inputs and recomputes what is inside it: under ``nnx.remat`` ("checkpoint" or
-        True), or under ``models.remat.tied_remat_call`` ("tied"; the form XLA:CPU keeps)."""
-        if not self.remat:
+    def _segment(self, name: str, module: nnx.Module, *args: jax.Array) -> jax.Array:
+        """``module(*args)``; with ``remat``, and ``name`` among ``remat_segments``, the
+        backward pass keeps only the segment's inputs and recomputes what is inside it:
+        under ``nnx.remat`` ("checkpoint" or True), or under
+        ``models.remat.tied_remat_call`` ("tied"; the form XLA:CPU keeps)."""
+        if not self.remat or (self.remat_segments is not None and name not in self.remat_segments):
             return module(*args)
         if self.remat == "tied":
             return tied_remat_call(module, *args)
@@ -251,14 +303,14 @@ class LDCNet(nnx.Module):
 
         img_feats = []
         f = self.conv_img(enhanced)
-        for layer in self.img_encoder:
-            f = self._segment(layer, f)
+        for k, layer in enumerate(self.img_encoder):
+            f = self._segment(f"img_encoder.{k}", layer, f)
             img_feats.append(f)
         # Additive skips: mix_4 = up(c5) + c4, ..., mix_1 = up(mix_2) + c1.
         mixes = []
         f = img_feats[4]
-        for up, skip in zip(self.img_decoder, img_feats[3::-1]):
-            f = self._segment(up, f) + skip
+        for k, (up, skip) in enumerate(zip(self.img_decoder, img_feats[3::-1])):
+            f = self._segment(f"img_decoder.{k}", up, f) + skip
             mixes.append(f)
         mixes = mixes[::-1]  # mix_1 .. mix_4
 
@@ -266,13 +318,13 @@ class LDCNet(nnx.Module):
         d = c0_lidar
         fused = []
         for k, layer in enumerate(self.depth_encoder):
-            d = self._segment(layer, d)
+            d = self._segment(f"depth_encoder.{k}", layer, d)
             if k < 4:
-                d = self._segment(self.fusions[k], d, mixes[k], illumination)
+                d = self._segment(f"fusion.{k}", self.fusions[k], d, mixes[k], illumination)
                 fused.append(d)
         f = img_feats[4] + d
-        for up, skip in zip(self.depth_decoder, fused[::-1]):
-            f = self._segment(up, f) + skip
+        for k, (up, skip) in enumerate(zip(self.depth_decoder, fused[::-1])):
+            f = self._segment(f"depth_decoder.{k}", up, f) + skip
         f = self.dec1(f) + c0_lidar
         depth = self.out_conv(self.refine(f)).astype(jnp.float32)
         if self.config.first_stride != 1:
