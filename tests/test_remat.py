@@ -6,6 +6,7 @@ import re
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 import pytest
 from flax import nnx
@@ -13,7 +14,7 @@ from jax import lax
 
 from ldc_jax import losses
 from ldc_jax.models.ldcnet import REMAT_SEGMENTS, LDCNet, LDCNetConfig, select_remat_segments
-from ldc_jax.models.remat import tied_remat
+from ldc_jax.models.remat import tied_remat, tied_remat_call
 
 
 def _layer(params: dict, x: jax.Array) -> jax.Array:
@@ -110,9 +111,9 @@ def test_tied_remat_stays_finite_when_the_first_cotangent_is_not():
     np.testing.assert_array_equal(np.asarray(g_tied), np.asarray(g_plain))  # [inf, 4, 6]
 
 
-def _residual_bytes_grads_and_stats(remat, segments=None):
+def _residual_bytes_grads_and_stats(remat, segments=None, *, with_grads=True):
     """Bytes of what ``jax.vjp`` of the loss keeps for its backward pass, the gradients and
-    the updated BN statistics."""
+    the updated BN statistics (None, None without ``with_grads``: no compilation)."""
     model = LDCNet(LDCNetConfig(bc=2), rngs=nnx.Rngs(0))
     model.train()
     graphdef, params, stats = nnx.split(model, nnx.Param, nnx.BatchStat)
@@ -129,6 +130,8 @@ def _residual_bytes_grads_and_stats(remat, segments=None):
     residuals = jax.eval_shape(lambda p: jax.tree.leaves(jax.vjp(loss, p, has_aux=True)[1]), params)
     param_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(params))
     kept = sum(r.size * r.dtype.itemsize for r in residuals) - param_bytes  # the parameters are kept either way
+    if not with_grads:
+        return kept, None, None
     grads, new_stats = jax.jit(jax.grad(loss, has_aux=True))(params)
     return kept, grads, new_stats
 
@@ -192,11 +195,11 @@ def test_remat_segment_specs_that_pick_nothing_are_rejected(spec):
 
 def test_ldcnet_recomputes_only_the_chosen_segments(plain_ldcnet):
     kept_plain, grads_plain, _ = plain_ldcnet
-    kept_all, _, _ = _residual_bytes_grads_and_stats("tied")
+    kept_all, _, _ = _residual_bytes_grads_and_stats("tied", with_grads=False)
     kept_full_res, grads, _ = _residual_bytes_grads_and_stats("tied", select_remat_segments("level<=1/1"))
     deep = tuple(n for n, level in REMAT_SEGMENTS.items() if int(level[2:]) >= 4)
     assert len(deep) == 12
-    kept_deep, _, _ = _residual_bytes_grads_and_stats("tied", deep)
+    kept_deep, _, _ = _residual_bytes_grads_and_stats("tied", deep, with_grads=False)
     # Recomputing only the five 1/1 segments keeps less than no remat and more than all 22.
     assert kept_all < kept_full_res < kept_plain, (kept_all, kept_full_res, kept_plain)
     # The five full-resolution segments hold more activations than the twelve at 1/4 and coarser.
@@ -213,3 +216,31 @@ def test_train_step_rejects_a_remat_segment_pattern_that_matches_nothing():
     graphdef, _, _ = ts.split_model(ts.abstract_model(LDCNetConfig(bc=2)), train=True)
     with pytest.raises(ValueError, match="fusions.0"):
         ts.make_train_step(graphdef, optax.sgd(0.1), None, remat=True, remat_segments="fusions.0")
+
+
+@pytest.mark.parametrize("spec,count", [("*", 22), ("level<=1/1", 5), ("fusion.*", 4)])
+def test_train_step_recomputes_the_segments_it_is_given(spec, count, monkeypatch):
+    """Tracing the train step (no compilation) calls the tied recomputation once per chosen segment."""
+    import optax
+
+    from ldc_jax import train_step as ts
+    from ldc_jax.models import ldcnet
+
+    calls = []
+
+    def counting(module, *args):
+        calls.append(type(module).__name__)
+        return tied_remat_call(module, *args)
+
+    monkeypatch.setattr(ldcnet, "tied_remat_call", counting)
+    cfg = LDCNetConfig(bc=2)
+    graphdef, _, _ = ts.split_model(ts.abstract_model(cfg), train=True)
+    tx = optax.sgd(0.1)
+    state = ts.create_train_state(*ts.init_variables(cfg, 0), tx)
+    batch = {k: jnp.zeros((1, 32, 64, c), jnp.float32) for k, c in (("rgb", 3), ("gray", 1), ("sparse", 1), ("gt", 1))}
+    loss_cfg = ml_collections.ConfigDict(dict(reduction="valid", alpha=0.15, beta=0.3, ycbcr_mode="true"))
+    step = ts.make_train_step(graphdef, tx, loss_cfg, remat=True, remat_impl="tied", remat_segments=spec)
+    jax.make_jaxpr(step)(state, batch, jax.random.key(0))
+    assert len(calls) == count, calls
+    if spec == "fusion.*":
+        assert set(calls) == {"IAICDFusion"}

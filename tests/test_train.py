@@ -211,16 +211,14 @@ def test_best_model_is_kept_and_remat_gives_the_same_step(tmp_path):
     batch = {"rgb": rng.random((2, 32, 64, 3), np.float32), "gray": rng.random((2, 32, 64, 1), np.float32),
              "sparse": rng.random((2, 32, 64, 1), np.float32), "gt": rng.random((2, 32, 64, 1), np.float32) * 10}
     losses = []
-    for remat, impl, segments in ((False, "tied", "*"), (True, "checkpoint", "*"), (True, "tied", "*"),
-                                  (True, "tied", "level<=1/2")):
-        config.train.remat, config.train.remat_impl, config.train.remat_segments = remat, impl, segments
+    for remat, impl in ((False, "tied"), (True, "checkpoint"), (True, "tied")):
+        config.train.remat, config.train.remat_impl = remat, impl
         run = build(config)
         state = initial_state(config, run)
         _, metrics = run["step"](state, sharding.global_batch(run["mesh"], batch), jax.random.key(0))
         losses.append((float(metrics["loss"]), float(metrics["grad_norm"])))
     np.testing.assert_allclose(losses[1], losses[0], rtol=1e-5)
     np.testing.assert_allclose(losses[2], losses[0], rtol=1e-5)
-    np.testing.assert_allclose(losses[3], losses[0], rtol=1e-5)
 
 
 def test_build_names_a_remat_segment_pattern_that_matches_nothing():
