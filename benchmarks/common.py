@@ -25,9 +25,9 @@ def cpu_description(cpuinfo: str | None = None) -> dict[str, str | None]:
     """``{"cpu_model": ..., "cpu_vector_isa": ...}`` from Linux's ``/proc/cpuinfo``
     (``cpuinfo``: its text, for tests), None where it does not say.
 
-    Recorded with every benchmark because the same 2-core VM has been an AVX-512 Intel and
-    an AVX2 AMD machine on different days, with a 3x different matmul ceiling, so timings
-    taken on different days compare only where these agree."""
+    Recorded with the benchmarks because this project's 2-core VM has not always been the
+    same CPU: on one day an AVX2 AMD EPYC had a third to a half of the float32 matmul ceiling
+    measured on earlier days, so timings from different days compare only where these agree."""
     if cpuinfo is None:
         try:
             cpuinfo = Path("/proc/cpuinfo").read_text()
