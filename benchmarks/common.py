@@ -44,6 +44,14 @@ def cpu_description(cpuinfo: str | None = None) -> dict[str, str | None]:
     return {"cpu_model": model, "cpu_vector_isa": isa}
 
 
+def cpu_words(record: dict[str, Any]) -> str:
+    """``"AMD EPYC, avx2, 2 CPUs"`` from a results record holding ``cpu_description()``'s keys
+    and ``cpu_count``; records written before the CPU was recorded say ``"CPU model not recorded"``."""
+    model, isa = record.get("cpu_model"), record.get("cpu_vector_isa")
+    described = ", ".join(str(v) for v in (model, isa) if v) or "CPU model not recorded"
+    return f"{described}, {record['cpu_count']} CPUs" if record.get("cpu_count") else described
+
+
 def peak_rss_gib() -> float:
     """This process's peak resident set size so far, GiB (Linux ``ru_maxrss`` is KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / GIB

@@ -48,7 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import cpu_description, interleaved_medians, max_rel_diff, write_results  # noqa: E402
+from benchmarks.common import cpu_description, cpu_words, interleaved_medians, max_rel_diff, write_results  # noqa: E402
 from ldc_jax import ops  # noqa: E402
 from ldc_jax.ops import conv_vjp  # noqa: E402
 from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad  # noqa: E402
@@ -233,8 +233,7 @@ def benchmark(args) -> dict:
 def markdown(results: dict) -> str:
     lines = [
         f"conv weight gradient, {results['dtype']}, {results['platform']} ({results['device']}, "
-        f"{results.get('cpu_model') or 'CPU model not recorded'}, {results.get('cpu_vector_isa') or '-'}, "
-        f"{results['cpu_count']} CPUs), jax {results['jax']}, median of {results['runs']} runs, "
+        f"{cpu_words(results)}), jax {results['jax']}, median of {results['runs']} runs, "
         f"load average {results['loadavg_start'][0]:.1f} -> {results['loadavg_end'][0]:.1f}",
         "",
         "| case | N H W | Cin->Cout | k | s | xla wgrad ms (GF/s) | fast wgrad ms (GF/s) | "

@@ -107,7 +107,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from benchmarks.common import GIB, cpu_description, peak_rss_gib, time_calls  # noqa: E402
+from benchmarks.common import GIB, cpu_description, cpu_words, peak_rss_gib, time_calls  # noqa: E402
 from benchmarks.model_forward import make_batch  # noqa: E402
 from ldc_jax.host_memory import trim_host_heap  # noqa: E402
 from ldc_jax.models.ldcnet import PRESETS, LDCNetConfig  # noqa: E402
@@ -742,17 +742,10 @@ def headline(results: dict[str, Any]) -> str:
     s, m = part["setting"], part["setting"]["model"]
     return (
         f"LDCNet {m['variant']} bc={m['bc']} {s['batch']}x{s['height']}x{s['width']} {m['dtype']}, "
-        f"{part['devices']} device(s), {part['platform']} ({part['device']}), {_cpu_words(results['env'])}, "
+        f"{part['devices']} device(s), {part['platform']} ({part['device']}), {cpu_words(results['env'])}, "
         f"jax {results['env']['jax']}, "
         f"GLIBC_TUNABLES={results['env']['GLIBC_TUNABLES'] or '-'}, load {results['env']['loadavg'][0]:.1f}"
     )
-
-
-def _cpu_words(env: dict[str, Any]) -> str:
-    """``"AMD EPYC, avx2, 2 CPUs"``; results written before the CPU was recorded say ``"CPU model not recorded"``."""
-    model, isa = env.get("cpu_model"), env.get("cpu_vector_isa")
-    described = ", ".join(str(v) for v in (model, isa) if v) or "CPU model not recorded"
-    return f"{described}, {env['cpu_count']} CPUs" if env.get("cpu_count") else described
 
 
 def markdown(results: dict[str, Any]) -> str:

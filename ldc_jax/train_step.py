@@ -128,8 +128,7 @@ def make_train_step(
             batch_stats = jax.tree.map(jnp.asarray, batch_stats)
             model = nnx.merge(graphdef, params, batch_stats)
             if remat:
-                model.set_attributes(remat=remat_impl, raise_if_not_found=False)
-                model.set_attributes(remat_segments=segments, raise_if_not_found=False)
+                model.set_attributes(remat=remat_impl, remat_segments=segments, raise_if_not_found=False)
             terms = (compute_loss or ldcnet_objective)(model, batch)
             return terms["total"], (terms, nnx.state(model, nnx.BatchStat))
 

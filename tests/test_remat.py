@@ -197,7 +197,7 @@ def test_ldcnet_recomputes_only_the_chosen_segments(plain_ldcnet):
     kept_plain, grads_plain, _ = plain_ldcnet
     kept_all, _, _ = _residual_bytes_grads_and_stats("tied", with_grads=False)
     kept_full_res, grads, _ = _residual_bytes_grads_and_stats("tied", select_remat_segments("level<=1/1"))
-    deep = tuple(n for n, level in REMAT_SEGMENTS.items() if int(level[2:]) >= 4)
+    deep = tuple(n for n, level in REMAT_SEGMENTS.items() if level >= 4)
     assert len(deep) == 12
     kept_deep, _, _ = _residual_bytes_grads_and_stats("tied", deep, with_grads=False)
     # Recomputing only the five 1/1 segments keeps less than no remat and more than all 22.

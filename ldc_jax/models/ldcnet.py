@@ -130,16 +130,16 @@ def preset(name: str, **overrides: Any) -> LDCNetConfig:
 
 
 # The segments ``LDCNet`` can recompute in the backward pass (grouped by module, in
-# forward order within each), with the resolution of each one's output relative to
-# ``first_stride``. Widths at most double a level while pixels fall 4x, so the finest segments
-# hold most of the activations for a small share of the FLOPs (README, "Recomputing
-# only the full-resolution segments").
-REMAT_SEGMENTS: dict[str, str] = {
-    **{f"img_encoder.{k}": f"1/{2**k}" for k in range(5)},
-    **{f"img_decoder.{k}": f"1/{2 ** (3 - k)}" for k in range(4)},
-    **{f"depth_encoder.{k}": f"1/{2**k}" for k in range(5)},
-    **{f"fusion.{k}": f"1/{2**k}" for k in range(4)},
-    **{f"depth_decoder.{k}": f"1/{2 ** (3 - k)}" for k in range(4)},
+# forward order within each), with N for the resolution 1/N of each one's output
+# (relative to ``first_stride``). Widths at most double a level while pixels fall 4x, so
+# the finest segments hold most of the activations for a small share of the FLOPs
+# (README, "Recomputing only the full-resolution segments").
+REMAT_SEGMENTS: dict[str, int] = {
+    **{f"img_encoder.{k}": 2**k for k in range(5)},
+    **{f"img_decoder.{k}": 2 ** (3 - k) for k in range(4)},
+    **{f"depth_encoder.{k}": 2**k for k in range(5)},
+    **{f"fusion.{k}": 2**k for k in range(4)},
+    **{f"depth_decoder.{k}": 2 ** (3 - k) for k in range(4)},
 }
 
 
@@ -164,7 +164,7 @@ def select_remat_segments(spec: str) -> tuple[str, ...]:
             denom = entry.removeprefix("level<=").strip().removeprefix("1/")
             if not denom.isdigit():
                 raise ValueError(f"remat segment filter {entry!r} is not of the form level<=1/N")
-            picked = {n for n, lvl in REMAT_SEGMENTS.items() if int(lvl[2:]) <= int(denom)}
+            picked = {n for n, level in REMAT_SEGMENTS.items() if level <= int(denom)}
         else:
             picked = set(fnmatch.filter(REMAT_SEGMENTS, entry))
         if not picked:
