@@ -26,6 +26,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.data.flip = True
     c.data.jitter = 0.0  # PCA colour jitter std (released: 0.1)
     c.data.workers = 0  # grain worker processes (0: in the main process)
+    c.data.read_threads = 1  # threads per process that read ahead of the train step
+    c.data.prefetch_batches = 2  # batches read ahead, at most (0: read on demand)
     c.data.depth_scale = 0.0  # 0: the reader's own (KITTI-style 256; CARLA as stored)
 
     c.model = ml_collections.ConfigDict()

@@ -26,7 +26,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.data.height, c.data.width = 128, 224  # synthetic render size
     c.data.crop_height, c.data.crop_width = 96, 96  # 0, 0: whole images
     c.data.flip = True
-    c.data.workers = 0
+    c.data.workers = 0  # grain worker processes (0: in the main process)
+    c.data.read_threads = 1  # threads per process that read ahead of the train step
+    c.data.prefetch_batches = 2  # batches read ahead, at most (0: read on demand)
 
     c.model = ml_collections.ConfigDict()
     c.model.kind = "sci"  # sci | sci_ricd

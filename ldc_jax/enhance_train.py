@@ -151,7 +151,8 @@ def train(config: Any, workdir: str | Path) -> dict[str, Any]:
     data = train_iterator(
         image_dataset(source, batch_size=config.train.batch_size // jax.process_count(), augment=augment,
                       seed=config.seed),
-        workers=config.data.workers,
+        workers=config.data.workers, read_threads=config.data.read_threads,
+        prefetch_batches=config.data.prefetch_batches,
     )
 
     model = make_enhancer(config.model, config.seed)

@@ -94,7 +94,8 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     augment = TrainAugment(config.data.crop_height, config.data.crop_width, config.data.flip, config.data.jitter)
     data = train_iterator(
         train_dataset(run["train_source"], batch_size=local_bs, augment=augment, seed=config.seed),
-        workers=config.data.workers,
+        workers=config.data.workers, read_threads=config.data.read_threads,
+        prefetch_batches=config.data.prefetch_batches,
     )
     ckpt = TrainCheckpointer(workdir / "checkpoints", keep=config.train.keep_checkpoints)
     state = initial_state(config, run)

@@ -5,7 +5,8 @@ Gradients: the released float32 gradients carry their own rounding error (up
 to a few % for the tiny PAM gamma gradient, measured against float64), so
 each is compared to 1e-4 where the released value is that accurate, and
 otherwise our float32 gradient must be as close to the float64 truth
-(computed here with our model in float64) as the released one is.
+(computed here with our model in float64, kernel gradients
+as matrix products) as the released one is.
 """
 
 from __future__ import annotations
@@ -92,8 +93,10 @@ def train_run(fixture_dir, inputs):
 @pytest.fixture(scope="module")
 def grads_float64(fixture_dir, inputs):
     with jax.enable_x64(True):
+        # fast_wgrad: kernel gradients as matrix products. XLA:CPU's own float64 kernel
+        # gradients run in its generic loop, which made this fixture 3x slower.
         model = convert.load_released_ldcnet(
-            fixture_dir / "state_dict.npz", dtype="float64", param_dtype="float64"
+            fixture_dir / "state_dict.npz", dtype="float64", param_dtype="float64", conv_impl="fast_wgrad"
         )
         model.train()
         x64 = tuple(a.astype(jnp.float64) for a in inputs)

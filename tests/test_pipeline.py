@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
+import pytest
 
 from ldc_jax.data.pipeline import TrainAugment, eval_batches, train_dataset, train_iterator
 
@@ -73,3 +76,42 @@ def test_worker_processes_give_the_same_batches():
         a, b = next(inline), next(workers)
         for key in a:
             np.testing.assert_array_equal(a[key], b[key])
+
+
+class CountingSource(ColumnSource):
+    """ColumnSource that counts the examples read (from any thread)."""
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.reads = 0
+
+    def __getitem__(self, i):
+        self.reads += 1
+        return super().__getitem__(i)
+
+
+def _reads_once_idle(source: CountingSource, timeout_s: float = 5.0) -> int:
+    """The read count once the background threads have stopped reading for 0.3 s."""
+    deadline, last = time.monotonic() + timeout_s, -1
+    while source.reads != last and time.monotonic() < deadline:
+        last = source.reads
+        time.sleep(0.3)
+    return source.reads
+
+
+@pytest.mark.parametrize("threads, prefetch, ahead", [(1, 2, 2), (2, 3, 3), (0, 2, 0), (1, 0, 0)])
+def test_read_ahead_is_bounded_by_prefetch_batches(threads, prefetch, ahead):
+    source = CountingSource(n=400)
+    ds = train_dataset(source, batch_size=2, augment=TrainAugment(4, 6), seed=0, shard_index=0, shard_count=1)
+    it = train_iterator(ds, read_threads=threads, prefetch_batches=prefetch)
+    first = next(it)
+    assert _reads_once_idle(source) == 2 * (1 + ahead)
+    np.testing.assert_array_equal(first["gt"], ds[0]["gt"])  # the order is unchanged
+    for i in range(1, 4):
+        np.testing.assert_array_equal(next(it)["gt"], ds[i]["gt"])
+
+
+def test_negative_read_options_are_refused():
+    ds = train_dataset(ColumnSource(), batch_size=2, augment=TrainAugment(4, 6), seed=0, shard_index=0, shard_count=1)
+    with pytest.raises(ValueError, match="prefetch_batches=-1"):
+        train_iterator(ds, prefetch_batches=-1)

@@ -7,6 +7,7 @@ compilation cache keeps the repeats cheap.
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import socket
@@ -122,44 +123,42 @@ def test_resume_after_hard_kill_is_bitwise_exact(tmp_path):
 
 @pytest.fixture(scope="module")
 def device_runs(tmp_path_factory):
-    """Three steps of the same global batches on 1 device (jit) and 4 devices (jit and
-    shard_map, each without and with tied remat); the plain jit runs also save their final state."""
+    """Three steps of the same global batches on 1 device (jit, no remat) and on 4 devices
+    with tied remat, under jit (what train.py runs) and shard_map; the jit runs also save
+    their final state. Each run is a separate compilation, so there are no more than these."""
     d = tmp_path_factory.mktemp("device_runs")
     return {
         "one": _worker("--devices", "1", "--mode", "jit", "--steps", "3", "--save", str(d / "from1")),
-        "four": _worker("--devices", "4", "--mode", "jit", "--steps", "3", "--save", str(d / "from4")),
-        "four_sm": _worker("--devices", "4", "--mode", "shard_map", "--steps", "3"),
-        "four_tied": _worker("--devices", "4", "--mode", "jit", "--steps", "3", "--remat", "tied"),
+        "four_tied": _worker("--devices", "4", "--mode", "jit", "--steps", "3", "--remat", "tied", "--save", str(d / "from4")),
         "four_sm_tied": _worker("--devices", "4", "--mode", "shard_map", "--steps", "3", "--remat", "tied"),
         "dir": d,
     }
 
 
-def test_one_vs_four_devices_and_shard_map(device_runs):
-    one, four, four_sm = device_runs["one"], device_runs["four"], device_runs["four_sm"]
-    assert four["devices"] == 4
-    np.testing.assert_allclose(four["losses"], one["losses"], rtol=1e-5)
-    np.testing.assert_allclose(four_sm["losses"], four["losses"], rtol=1e-5)
-    np.testing.assert_allclose(four_sm["checksum"], four["checksum"], rtol=1e-5)
-
-
-@pytest.mark.parametrize("mode", ["four", "four_sm"])
-def test_tied_remat_on_four_devices_trains_the_same(device_runs, mode):
-    # jit over a sharded batch (what train.py runs) and shard_map, where BN's synchronised
-    # custom VJP is traced again inside the recomputing backward.
+def test_four_devices_with_tied_remat_train_as_one_device_without(device_runs):
     # The first step's gradient is compared tightly; after it, loosely: Adam's first steps
     # are about sign(g) * lr, and parameters whose gradient is zero up to rounding (conv
-    # biases ahead of BN) flip with any reordering of sums.
-    plain, tied = device_runs[mode], device_runs[f"{mode}_tied"]
-    np.testing.assert_allclose(tied["losses"], plain["losses"], rtol=1e-5)
-    np.testing.assert_allclose(tied["grad_norms"][0], plain["grad_norms"][0], rtol=1e-6)
-    np.testing.assert_allclose(tied["grad_norms"], plain["grad_norms"], rtol=2e-4)
-    np.testing.assert_allclose(tied["checksum"], plain["checksum"], rtol=2e-4)
+    # biases ahead of BN) flip with any reordering of sums, which both the device count
+    # and the recomputation change.
+    one, four = device_runs["one"], device_runs["four_tied"]
+    assert four["devices"] == 4 and one["devices"] == 1
+    np.testing.assert_allclose(four["losses"], one["losses"], rtol=1e-5)
+    np.testing.assert_allclose(four["grad_norms"][0], one["grad_norms"][0], rtol=1e-5)
+    np.testing.assert_allclose(four["grad_norms"], one["grad_norms"], rtol=2e-4)
+    np.testing.assert_allclose(four["checksum"], one["checksum"], rtol=2e-4)
+
+
+def test_shard_map_trains_as_jit_over_a_sharded_batch(device_runs):
+    # shard_map runs BN's synchronised custom VJP (axis_name) inside the recomputing backward.
+    jit, sm = device_runs["four_tied"], device_runs["four_sm_tied"]
+    np.testing.assert_allclose(sm["losses"], jit["losses"], rtol=1e-5)
+    np.testing.assert_allclose(sm["grad_norms"][0], jit["grad_norms"][0], rtol=1e-5)
+    np.testing.assert_allclose(sm["checksum"], jit["checksum"], rtol=2e-4)
 
 
 def test_checkpoints_move_between_device_counts(device_runs):
     on1 = _worker("--devices", "1", "--steps", "0", "--restore", str(device_runs["dir"] / "from4"))
-    assert on1["checksum"] == device_runs["four"]["checksum"] and on1["devices"] == 1
+    assert on1["checksum"] == device_runs["four_tied"]["checksum"] and on1["devices"] == 1
     on2 = _worker("--devices", "2", "--steps", "0", "--restore", str(device_runs["dir"] / "from1"))
     assert on2["checksum"] == device_runs["one"]["checksum"] and on2["devices"] == 2
 
@@ -198,7 +197,7 @@ def test_eval_state_is_pure_pytree():
     assert isinstance(again, ts.TrainState)
 
 
-def test_best_model_is_kept_and_remat_gives_the_same_step(tmp_path):
+def test_best_model_is_kept(tmp_path):
     config = tiny.get_config()
     config.train.num_steps = 2
     config.train.eval_every = 1
@@ -207,18 +206,41 @@ def test_best_model_is_kept_and_remat_gives_the_same_step(tmp_path):
     evals = [json.loads((tmp_path / d / "metrics.json").read_text())["per_image_mean"]["rmse"] for d in ("eval_1", "eval")]
     assert meta["rmse"] == pytest.approx(min(evals)) and meta["step"] in (1, 2)
 
-    rng = np.random.default_rng(0)
-    batch = {"rgb": rng.random((2, 32, 64, 3), np.float32), "gray": rng.random((2, 32, 64, 1), np.float32),
-             "sparse": rng.random((2, 32, 64, 1), np.float32), "gt": rng.random((2, 32, 64, 1), np.float32) * 10}
-    losses = []
-    for remat, impl in ((False, "tied"), (True, "checkpoint"), (True, "tied")):
-        config.train.remat, config.train.remat_impl = remat, impl
+
+def test_build_passes_the_remat_settings_to_the_step(monkeypatch):
+    """Tracing build()'s train step (no compilation) wraps each chosen segment once in the
+    configured recomputation. That remat leaves the step's values unchanged is checked on
+    the model (tests/test_remat.py) and on a trained step (one device against four, above)."""
+    from flax import nnx
+
+    from ldc_jax.models import ldcnet
+
+    calls: collections.Counter = collections.Counter()
+    tied, checkpointed = ldcnet.tied_remat_call, nnx.remat
+
+    def counting_tied(module, *args):
+        calls["tied"] += 1
+        return tied(module, *args)
+
+    def counting_checkpoint(fn, *a, **k):
+        calls["checkpoint"] += 1
+        return checkpointed(fn, *a, **k)
+
+    monkeypatch.setattr(ldcnet, "tied_remat_call", counting_tied)
+    monkeypatch.setattr(ldcnet.nnx, "remat", counting_checkpoint)
+    batch = {k: np.zeros((2, 32, 64, c), np.float32) for k, c in (("rgb", 3), ("gray", 1), ("sparse", 1), ("gt", 1))}
+    config = tiny.get_config()
+    for remat, impl, segments, want in (
+        (False, "tied", "*", {}),
+        (True, "checkpoint", "*", {"checkpoint": 22}),
+        (True, "tied", "level<=1/1", {"tied": 5}),
+    ):
+        config.train.remat, config.train.remat_impl, config.train.remat_segments = remat, impl, segments
         run = build(config)
         state = initial_state(config, run)
-        _, metrics = run["step"](state, sharding.global_batch(run["mesh"], batch), jax.random.key(0))
-        losses.append((float(metrics["loss"]), float(metrics["grad_norm"])))
-    np.testing.assert_allclose(losses[1], losses[0], rtol=1e-5)
-    np.testing.assert_allclose(losses[2], losses[0], rtol=1e-5)
+        calls.clear()
+        jax.make_jaxpr(run["step"])(state, sharding.global_batch(run["mesh"], batch), jax.random.key(0))
+        assert dict(calls) == want, (remat, impl, segments)
 
 
 def test_build_names_a_remat_segment_pattern_that_matches_nothing():

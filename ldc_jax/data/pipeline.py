@@ -111,9 +111,21 @@ def train_dataset(
     )
 
 
-def train_iterator(ds: grain.MapDataset, *, workers: int = 0) -> grain.DatasetIterator:
-    """A checkpointable iterator; ``workers`` > 0 prefetches in that many processes."""
-    it_ds = ds.to_iter_dataset()
+def train_iterator(
+    ds: grain.MapDataset, *, workers: int = 0, read_threads: int = 1, prefetch_batches: int = 2
+) -> grain.DatasetIterator:
+    """A checkpointable iterator; ``workers`` > 0 prefetches in that many processes.
+
+    In each process ``read_threads`` threads read at most ``prefetch_batches``
+    batches ahead of the consumer (0 for either: read on demand). With grain's
+    own defaults (16 threads, 500 elements) the iterator kept generating batches
+    in the background until 500 were held: gigabytes of host memory at full
+    size, and threads competing with the train step for the CPU.
+    """
+    if read_threads < 0 or prefetch_batches < 0:
+        raise ValueError(f"read_threads={read_threads} and prefetch_batches={prefetch_batches} must be >= 0")
+    options = grain.ReadOptions(num_threads=read_threads, prefetch_buffer_size=prefetch_batches)
+    it_ds = ds.to_iter_dataset(read_options=options)
     if workers > 0:
         from absl import flags
 

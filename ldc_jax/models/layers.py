@@ -196,9 +196,12 @@ class BatchNorm(nnx.Module):
         unbiased = var * (count / max(count - 1, 1))
         m = self.momentum
         # Cast back: the running statistics keep their dtype whatever x's (float64 tests).
+        # set_value, not `stat[...] = `: flax's indexed assignment compares the shardings
+        # of traced values, and building each tracer's error message cost about 20 ms, 8 s
+        # of the tiny train step's 23 s of tracing (benchmarks/trace_time.py).
         old_mean, old_var = self.mean[...], self.var[...]
-        self.mean[...] = ((1 - m) * old_mean + m * jax.lax.stop_gradient(mean)).astype(old_mean.dtype)
-        self.var[...] = ((1 - m) * old_var + m * jax.lax.stop_gradient(unbiased)).astype(old_var.dtype)
+        self.mean.set_value(((1 - m) * old_mean + m * jax.lax.stop_gradient(mean)).astype(old_mean.dtype))
+        self.var.set_value(((1 - m) * old_var + m * jax.lax.stop_gradient(unbiased)).astype(old_var.dtype))
         return y.astype(dtype)
 
 
