@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import jax
@@ -18,6 +20,20 @@ if not jax.config.jax_compilation_cache_dir:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+# Subprocesses (train.py, tests/distributed_worker.py) import this checkout's packages.
+SUBPROCESS_ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
+def run_python(args: list[str], *, timeout: int = 600, check: bool = True) -> subprocess.CompletedProcess:
+    """``python ARGS`` in the repository root; with ``check``, a non-zero exit fails the test
+    with the end of its stderr."""
+    proc = subprocess.run([sys.executable, *args], cwd=ROOT, env=SUBPROCESS_ENV, capture_output=True, text=True,
+                          timeout=timeout)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{args} exited {proc.returncode}:\n{proc.stderr[-3000:]}")
+    return proc
+
+
 def require_fixtures(*parts: str) -> Path:
     """The path under ../shared/fixtures, or skip the test saying what is missing."""
     path = FIXTURES.joinpath(*parts)
@@ -30,6 +46,7 @@ def require_fixtures(*parts: str) -> Path:
 # --dist loadfile, a long file started last would run alone at the end.
 _SLOW_FILES_FIRST = (
     "test_train.py",
+    "test_distributed.py",
     "test_ldcnet_parity.py",
     "test_experiments.py",
     "test_eval.py",

@@ -9,9 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from flax import nnx
 
 from configs import tiny
-from ldc_jax import eval_lib
+from ldc_jax import checkpoint, eval_lib
 from ldc_jax import train_step as ts
 from ldc_jax.data import depth_io
 from ldc_jax.eval_run import evaluate_checkpoint
@@ -45,10 +46,17 @@ def test_converted_released_weights_evaluate_and_initialise_training(tmp_path):
     results = evaluate_checkpoint(config, out, tmp_path / "eval")
     assert set(results) >= {"LDCNet (official, bc=4)", "IP-Basic (fast)"}
     assert (tmp_path / "eval" / "report.md").exists()
+    # Training starts from exactly the converted weights and running statistics (what
+    # train_and_evaluate does first; no train step is compiled for this).
     config.model.bc = 4
-    config.train.num_steps = 1
     config.train.init_from = str(out)
-    train_and_evaluate(config, tmp_path / "finetune")
+    state = initial_state(config, build(config))
+    _, params, batch_stats = nnx.split(checkpoint.load_model(out), nnx.Param, nnx.BatchStat)
+    for ours, converted in ((state.params, params), (state.batch_stats, batch_stats)):
+        assert jax.tree.structure(ours) == jax.tree.structure(converted)
+        for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(converted), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert int(state.step) == 0
     config.model.bc = 2
     with pytest.raises(ValueError, match="init_from"):
         train_and_evaluate(config, tmp_path / "mismatch")

@@ -141,7 +141,7 @@ def plain_ldcnet():
     return _residual_bytes_grads_and_stats(False)
 
 
-@pytest.mark.parametrize("remat", [True, "checkpoint", "tied"])
+@pytest.mark.parametrize("remat", ["checkpoint", "tied"])  # True is "checkpoint" (LDCNet._segment)
 def test_ldcnet_remat_keeps_fewer_activations_same_gradients_and_stats(plain_ldcnet, remat):
     kept_plain, grads_plain, stats_plain = plain_ldcnet
     kept, grads, stats = _residual_bytes_grads_and_stats(remat)

@@ -1,18 +1,13 @@
-"""Training: smoke run, non-finite skipping, exact resume after a hard kill, devices and processes.
+"""Training: smoke run, non-finite skipping, exact resume after a hard kill, best model, remat settings.
 
-Runs that need a different device count or a fresh process go through
-subprocesses (``tests/distributed_worker.py``, ``train.py``); the persistent
-compilation cache keeps the repeats cheap.
+The resume test runs ``train.py`` in subprocesses; the persistent compilation
+cache keeps the repeats cheap. Several devices and processes: ``test_distributed.py``.
 """
 
 from __future__ import annotations
 
 import collections
 import json
-import os
-import socket
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -23,29 +18,14 @@ from configs import tiny
 from ldc_jax import checkpoint, sharding
 from ldc_jax import train_step as ts
 from ldc_jax.train_lib import TrainingStopped, build, initial_state, train_and_evaluate
-from tests.conftest import ROOT
-
-ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
-
-
-def _run(args: list[str], *, timeout: int = 600, check: bool = True) -> subprocess.CompletedProcess:
-    proc = subprocess.run([sys.executable, *args], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=timeout)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"{args} exited {proc.returncode}:\n{proc.stderr[-3000:]}")
-    return proc
-
-
-def _worker(*args: str) -> dict:
-    out = _run(["-m", "tests.distributed_worker", *args]).stdout.strip().splitlines()
-    return json.loads(out[-1])
-
+from tests.conftest import run_python
 
 def _losses(workdir) -> dict[int, float]:
     rows = [json.loads(line) for line in (workdir / "metrics.jsonl").read_text().splitlines()]
     return {r["step"]: r["loss"] for r in rows}
 
 
-def test_one_step_smoke_run(tmp_path):
+def test_one_step_smokerun_python(tmp_path):
     config = tiny.get_config()
     config.train.num_steps = 1
     result = train_and_evaluate(config, tmp_path)
@@ -110,81 +90,15 @@ def test_training_stops_after_k_consecutive_skips(tmp_path, monkeypatch):
 def test_resume_after_hard_kill_is_bitwise_exact(tmp_path):
     base = ["train.py", "--config", "configs/tiny.py", "--config.train.num_steps=4", "--config.train.checkpoint_every=1"]
     straight, resumed = tmp_path / "straight", tmp_path / "resumed"
-    _run([*base, "--workdir", str(straight)])
-    killed = _run([*base, "--workdir", str(resumed), "--config.train.debug_exit_after=2"], check=False)
+    run_python([*base, "--workdir", str(straight)])
+    killed = run_python([*base, "--workdir", str(resumed), "--config.train.debug_exit_after=2"], check=False)
     assert killed.returncode == 3, killed.stderr[-2000:]
     assert max(_losses(resumed)) == 2
-    _run([*base, "--workdir", str(resumed)])
+    run_python([*base, "--workdir", str(resumed)])
     a, b = _losses(straight), _losses(resumed)
     assert sorted(b) == [1, 2, 3, 4]
     for step in (3, 4):
         assert a[step] == b[step], (step, a[step], b[step])
-
-
-@pytest.fixture(scope="module")
-def device_runs(tmp_path_factory):
-    """Three steps of the same global batches on 1 device (jit, no remat) and on 4 devices
-    with tied remat, under jit (what train.py runs) and shard_map; the jit runs also save
-    their final state. Each run is a separate compilation, so there are no more than these."""
-    d = tmp_path_factory.mktemp("device_runs")
-    return {
-        "one": _worker("--devices", "1", "--mode", "jit", "--steps", "3", "--save", str(d / "from1")),
-        "four_tied": _worker("--devices", "4", "--mode", "jit", "--steps", "3", "--remat", "tied", "--save", str(d / "from4")),
-        "four_sm_tied": _worker("--devices", "4", "--mode", "shard_map", "--steps", "3", "--remat", "tied"),
-        "dir": d,
-    }
-
-
-def test_four_devices_with_tied_remat_train_as_one_device_without(device_runs):
-    # The first step's gradient is compared tightly; after it, loosely: Adam's first steps
-    # are about sign(g) * lr, and parameters whose gradient is zero up to rounding (conv
-    # biases ahead of BN) flip with any reordering of sums, which both the device count
-    # and the recomputation change.
-    one, four = device_runs["one"], device_runs["four_tied"]
-    assert four["devices"] == 4 and one["devices"] == 1
-    np.testing.assert_allclose(four["losses"], one["losses"], rtol=1e-5)
-    np.testing.assert_allclose(four["grad_norms"][0], one["grad_norms"][0], rtol=1e-5)
-    np.testing.assert_allclose(four["grad_norms"], one["grad_norms"], rtol=2e-4)
-    np.testing.assert_allclose(four["checksum"], one["checksum"], rtol=2e-4)
-
-
-def test_shard_map_trains_as_jit_over_a_sharded_batch(device_runs):
-    # shard_map runs BN's synchronised custom VJP (axis_name) inside the recomputing backward.
-    jit, sm = device_runs["four_tied"], device_runs["four_sm_tied"]
-    np.testing.assert_allclose(sm["losses"], jit["losses"], rtol=1e-5)
-    np.testing.assert_allclose(sm["grad_norms"][0], jit["grad_norms"][0], rtol=1e-5)
-    np.testing.assert_allclose(sm["checksum"], jit["checksum"], rtol=2e-4)
-
-
-def test_checkpoints_move_between_device_counts(device_runs):
-    on1 = _worker("--devices", "1", "--steps", "0", "--restore", str(device_runs["dir"] / "from4"))
-    assert on1["checksum"] == device_runs["four_tied"]["checksum"] and on1["devices"] == 1
-    on2 = _worker("--devices", "2", "--steps", "0", "--restore", str(device_runs["dir"] / "from1"))
-    assert on2["checksum"] == device_runs["one"]["checksum"] and on2["devices"] == 2
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def test_two_processes_end_with_identical_parameters(device_runs):
-    port = str(_free_port())
-    cmds = [
-        [sys.executable, "-m", "tests.distributed_worker", "--process-id", str(i), "--num-processes", "2",
-         "--port", port, "--steps", "2"]
-        for i in range(2)
-    ]
-    procs = [subprocess.Popen(c, cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cmds]
-    outs = [p.communicate(timeout=600) for p in procs]
-    for p, (out, err) in zip(procs, outs):
-        assert p.returncode == 0, err[-3000:]
-    results = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
-    assert [r["process"] for r in results] == [0, 1] and results[0]["devices"] == 2
-    assert results[0]["checksum"] == results[1]["checksum"]
-    assert results[0]["losses"] == results[1]["losses"]
-    np.testing.assert_allclose(results[0]["losses"], device_runs["one"]["losses"][:2], rtol=1e-5)
 
 
 def test_eval_state_is_pure_pytree():

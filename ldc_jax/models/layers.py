@@ -196,9 +196,9 @@ class BatchNorm(nnx.Module):
         unbiased = var * (count / max(count - 1, 1))
         m = self.momentum
         # Cast back: the running statistics keep their dtype whatever x's (float64 tests).
-        # set_value, not `stat[...] = `: flax's indexed assignment compares the shardings
-        # of traced values, and building each tracer's error message cost about 20 ms, 8 s
-        # of the tiny train step's 23 s of tracing (benchmarks/trace_time.py).
+        # set_value, not `stat[...] = `: flax's indexed assignment asks traced values for
+        # their sharding, and each refusal builds a long error message: over the model's
+        # 200 statistics that was a third of the train step's tracing (benchmarks/trace_time.py).
         old_mean, old_var = self.mean[...], self.var[...]
         self.mean.set_value(((1 - m) * old_mean + m * jax.lax.stop_gradient(mean)).astype(old_mean.dtype))
         self.var.set_value(((1 - m) * old_var + m * jax.lax.stop_gradient(unbiased)).astype(old_var.dtype))
