@@ -3,7 +3,7 @@
     python benchmarks/trace_time.py [--config configs/tiny.py] [--set key=value ...] [--runs 3]
         [--out trace_time.json]
 
-The train step of ``train_lib.build`` (optimiser included) on random batches of the
+The train step of ``train_lib.build`` (optimiser included) on ``train_step.synthetic_batch``es of the
 config's crop size, with the persistent compilation cache off, so that every
 stage is measured cold in this process: ``build`` (mesh, sources, optimiser)
 plus ``initial_state``, ``trace`` (``jit(...).trace``: Python through the model,
@@ -23,32 +23,22 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from benchmarks.common import cpu_description, cpu_words, write_results  # noqa: E402
-from benchmarks.train_step import load_config, set_value  # noqa: E402
-from ldc_jax import sharding  # noqa: E402
+from benchmarks.train_step import load_config, set_value, synthetic_batch  # noqa: E402
 from ldc_jax.train_lib import build, initial_state  # noqa: E402
 
 
-def random_batch(config, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """A global batch of the config's crop size (NHWC float32; depths in metres)."""
-    n, h, w = config.train.batch_size, config.data.crop_height, config.data.crop_width
-    return {
-        "rgb": rng.random((n, h, w, 3), np.float32), "gray": rng.random((n, h, w, 1), np.float32),
-        "sparse": 80 * rng.random((n, h, w, 1), np.float32), "gt": 80 * rng.random((n, h, w, 1), np.float32),
-    }
-
-
-def measure(config, rng: np.random.Generator) -> dict[str, float]:
+def measure(config, seed: int) -> dict[str, float]:
     t0 = time.perf_counter()
     run = build(config)
     state = initial_state(config, run)
-    batch = sharding.global_batch(run["mesh"], random_batch(config, rng))
+    batch = synthetic_batch(run["mesh"], config.train.batch_size, config.data.crop_height,
+                            config.data.crop_width, seed)
     key = jax.random.key(0)
     t1 = time.perf_counter()
     traced = run["step"].trace(state, batch, key)
@@ -78,8 +68,7 @@ def main() -> None:
     config = load_config(a.config)
     for assignment in a.set:
         set_value(config, assignment)
-    rng = np.random.default_rng(0)
-    rows = [measure(config, rng) for _ in range(a.runs)]
+    rows = [measure(config, seed) for seed in range(a.runs)]
     record = dict(args={**vars(a), "out": str(a.out)}, machine=platform.machine(), **cpu_description(),
                   jax=jax.__version__, rows=rows)
     print(f"train step start-up, {Path(a.config).name} {' '.join(a.set)}, {cpu_words(record)}\n")
