@@ -20,6 +20,14 @@ if not jax.config.jax_compilation_cache_dir:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+# Most of the suite's time is XLA compiling some forty train and gradient programs, each
+# run for a step or two. JAX's own switch for that case (it sets XLA's backend
+# optimisation level to 0 and skips LLVM's expensive passes) cuts compile time by a
+# quarter to a half; the programs compute the same values, only slower.
+# JAX_DISABLE_MOST_OPTIMIZATIONS=0 tests the fully optimised programs instead.
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+jax.config.update("jax_disable_most_optimizations", os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].lower() in ("1", "true"))
+
 # Subprocesses (train.py, tests/distributed_worker.py) import this checkout's packages.
 SUBPROCESS_ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 
