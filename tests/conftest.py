@@ -28,6 +28,18 @@ if not jax.config.jax_compilation_cache_dir:
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 jax.config.update("jax_disable_most_optimizations", os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].lower() in ("1", "true"))
 
+
+
+@pytest.fixture(scope="module")
+def optimised_xla():
+    """XLA's full optimisations for one test module: for programs whose running time, not
+    their compilation, dominates (full-size images, float64)."""
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", False)
+    yield
+    jax.config.update("jax_disable_most_optimizations", before)
+
+
 # Subprocesses (train.py, tests/distributed_worker.py) import this checkout's packages.
 SUBPROCESS_ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 

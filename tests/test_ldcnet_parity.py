@@ -34,6 +34,13 @@ GRADS = {
 REPORT: dict[str, tuple[float, float]] = {}
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _optimised(optimised_xla):
+    # Full-size programs, float64 among them, run longer than they compile: at XLA's
+    # lowest optimisation level the float64 gradients alone took 12 minutes instead of 4.
+    yield
+
+
 def rel(a, b) -> float:
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     return float(np.linalg.norm(a - b) / np.linalg.norm(b))
