@@ -1,7 +1,7 @@
 """Where the start-up of a training run goes: tracing, lowering and compiling the train step.
 
     python benchmarks/trace_time.py [--config configs/tiny.py] [--set key=value ...] [--runs 3]
-        [--out trace_time.json]
+        [--xla-opt full|minimal|both] [--out trace_time.json]
 
 The train step of ``train_lib.build`` (optimiser included) on ``train_step.synthetic_batch``es of the
 config's crop size, with the persistent compilation cache off, so that every
@@ -12,6 +12,11 @@ the first two calls. ``--runs`` repeats the tracing, which has no cache here
 (each repeat builds a new step), and reports every run. For a test suite these
 stages are paid once per distinct program and process: tracing and lowering
 even when the persistent cache then hits.
+
+``--xla-opt minimal`` compiles with ``jax_disable_most_optimizations`` (XLA's
+backend optimisation level 0, no expensive LLVM passes: what the test suite
+uses, ``tests/conftest.py``); ``both`` alternates the two settings run by run, so
+that a machine whose speed drifts affects both alike.
 """
 
 from __future__ import annotations
@@ -62,21 +67,28 @@ def main() -> None:
     p.add_argument("--config", default=str(ROOT / "configs" / "tiny.py"))
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override (repeatable)")
     p.add_argument("--runs", type=int, default=3)
+    p.add_argument("--xla-opt", choices=("full", "minimal", "both"), default="full",
+                   help="XLA's optimisations: full, minimal (jax_disable_most_optimizations) or both, alternating")
     p.add_argument("--out", type=Path, default=None)
     a = p.parse_args()
     jax.config.update("jax_enable_compilation_cache", False)
     config = load_config(a.config)
     for assignment in a.set:
         set_value(config, assignment)
-    rows = [measure(config, seed) for seed in range(a.runs)]
+    settings = {"full": ["full"], "minimal": ["minimal"], "both": ["full", "minimal"]}[a.xla_opt]
+    rows = []
+    for seed in range(a.runs):
+        for xla_opt in settings:
+            jax.config.update("jax_disable_most_optimizations", xla_opt == "minimal")
+            rows.append(dict(xla_opt=xla_opt, **measure(config, seed)))
     record = dict(args={**vars(a), "out": str(a.out)}, machine=platform.machine(), **cpu_description(),
                   jax=jax.__version__, rows=rows)
     print(f"train step start-up, {Path(a.config).name} {' '.join(a.set)}, {cpu_words(record)}\n")
     cols = ("build_s", "trace_s", "lower_s", "compile_s", "first_call_s", "second_call_s")
-    print("| run | " + " | ".join(c.removesuffix("_s") + " (s)" for c in cols) + " |")
-    print("|---" * (len(cols) + 1) + "|")
+    print("| run | XLA optimisations | " + " | ".join(c.removesuffix("_s") + " (s)" for c in cols) + " |")
+    print("|---" * (len(cols) + 2) + "|")
     for i, r in enumerate(rows):
-        print(f"| {i + 1} | " + " | ".join(f"{r[c]:.2f}" for c in cols) + " |")
+        print(f"| {i + 1} | {r['xla_opt']} | " + " | ".join(f"{r[c]:.2f}" for c in cols) + " |")
     write_results(a.out, record)
 
 
