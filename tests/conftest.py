@@ -23,11 +23,15 @@ if not jax.config.jax_compilation_cache_dir:
 # Most of the suite's time is XLA compiling some forty train and gradient programs, each
 # run for a step or two. JAX's own switch for that case (it sets XLA's backend
 # optimisation level to 0 and skips LLVM's expensive passes) cuts compile time by a
-# quarter to a half; the programs compute the same values, only slower.
-# JAX_DISABLE_MOST_OPTIMIZATIONS=0 tests the fully optimised programs instead.
+# quarter to a half; the programs compute the same function, only more slowly.
+# JAX_DISABLE_MOST_OPTIMIZATIONS=0 tests the fully optimised programs instead. JAX reads
+# the variable only on import (above), so this process is set here; the subprocesses
+# (SUBPROCESS_ENV) take it from the environment.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
-jax.config.update("jax_disable_most_optimizations", os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].lower() in ("1", "true"))
-
+jax.config.update(
+    "jax_disable_most_optimizations",
+    os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].lower() in ("y", "yes", "t", "true", "on", "1"),
+)
 
 
 @pytest.fixture(scope="module")
