@@ -75,6 +75,7 @@ _SLOW_FILES_FIRST = (
     "test_experiments.py",
     "test_eval.py",
     "test_enhance_train.py",
+    "test_gpu_suite.py",
 )
 
 
