@@ -481,6 +481,8 @@ def environment() -> dict[str, Any]:
         "loadavg": list(os.getloadavg()),
         "GLIBC_TUNABLES": os.environ.get("GLIBC_TUNABLES"),
         "XLA_FLAGS": os.environ.get("XLA_FLAGS"),
+        # True makes every program slower to run (the test suite's setting, tests/conftest.py).
+        "jax_disable_most_optimizations": bool(jax.config.read("jax_disable_most_optimizations")),
         "JAX_COMPILATION_CACHE_DIR": os.environ.get("JAX_COMPILATION_CACHE_DIR"),
         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }

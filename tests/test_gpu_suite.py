@@ -11,6 +11,7 @@ import math
 import subprocess
 import sys
 
+import jax
 import pytest
 
 from tests.conftest import ROOT, SUBPROCESS_ENV
@@ -29,6 +30,8 @@ def dry_run(tmp_path_factory):
 def test_dry_run_measures_both_dtypes_train_and_inference(dry_run):
     out, summary = dry_run
     assert summary["dry_run"] and summary["failed"] == []
+    # The children inherit the suite's compile setting, and the JSON says which it was.
+    assert summary["env"]["jax_disable_most_optimizations"] == jax.config.read("jax_disable_most_optimizations")
     assert sorted(p.name for p in out.iterdir()) == ["gpu_bfloat16.json", "gpu_float32.json", "gpu_suite.json",
                                                       "gpu_suite.md"]
     table = (out / "gpu_suite.md").read_text().splitlines()
