@@ -75,7 +75,7 @@ def main() -> None:
     config = load_config(a.config)
     for assignment in a.set:
         set_value(config, assignment)
-    settings = {"full": ["full"], "minimal": ["minimal"], "both": ["full", "minimal"]}[a.xla_opt]
+    settings = ["full", "minimal"] if a.xla_opt == "both" else [a.xla_opt]
     rows = []
     for seed in range(a.runs):
         for xla_opt in settings:

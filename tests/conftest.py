@@ -7,8 +7,17 @@ import subprocess
 import sys
 from pathlib import Path
 
-import jax
-import pytest
+# Most of the suite's time was XLA compiling some forty train and gradient programs, each
+# run for a step or two. JAX's own switch for that case (XLA's backend optimisation
+# level 0, none of LLVM's expensive passes) cuts compile time by about 35-45 %
+# (benchmarks/trace_time.py --xla-opt both); the programs compute the same function,
+# only more slowly. JAX reads the variable when it is imported, so it is set first;
+# subprocesses (SUBPROCESS_ENV) inherit it. JAX_DISABLE_MOST_OPTIMIZATIONS=0 tests the
+# fully optimised programs instead.
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("LDC_SHARED", ROOT.parent / "shared"))
@@ -18,20 +27,6 @@ FIXTURES = SHARED / "fixtures"
 if not jax.config.jax_compilation_cache_dir:
     jax.config.update("jax_compilation_cache_dir", str(ROOT / ".cache" / "jax"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-
-
-# Most of the suite's time is XLA compiling some forty train and gradient programs, each
-# run for a step or two. JAX's own switch for that case (it sets XLA's backend
-# optimisation level to 0 and skips LLVM's expensive passes) cuts compile time by a
-# quarter to a half; the programs compute the same function, only more slowly.
-# JAX_DISABLE_MOST_OPTIMIZATIONS=0 tests the fully optimised programs instead. JAX reads
-# the variable only on import (above), so this process is set here; the subprocesses
-# (SUBPROCESS_ENV) take it from the environment.
-os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
-jax.config.update(
-    "jax_disable_most_optimizations",
-    os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].lower() in ("y", "yes", "t", "true", "on", "1"),
-)
 
 
 @pytest.fixture(scope="module")

@@ -34,11 +34,9 @@ GRADS = {
 REPORT: dict[str, tuple[float, float]] = {}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _optimised(optimised_xla):
-    # Full-size programs, float64 among them, run longer than they compile: at XLA's
-    # lowest optimisation level the float64 gradients alone took 12 minutes instead of 4.
-    yield
+# Full-size programs, float64 among them, run longer than they compile: at XLA's lowest
+# optimisation level the float64 gradients alone took 12 minutes instead of 2.
+pytestmark = pytest.mark.usefixtures("optimised_xla")
 
 
 def rel(a, b) -> float:
