@@ -1,12 +1,12 @@
 """The operator demo: RICD, the learnable centre and IAICD on a night image, as pictures.
 
-    python -m ldc_jax.demo --out runs/demo [--image PATH]
+    python -m ldc_jax.demo --out runs/operators [--image PATH]
 
 Writes ``ricd.png`` (responses of the paper's RICD kernel pairs), ``centre.png``
 (image, illumination-like map, affinity-weighted centre, IAICD vs CDC) and
 ``report.md``. Without ``--image`` it uses the RobotCar night frame from
 ``../shared/fixtures/night_rgb`` when present, else a procedural night scene.
-This is the README's main job until the trainer lands.
+The operators need no training, so this runs in seconds on a CPU.
 """
 
 from __future__ import annotations
@@ -134,7 +134,7 @@ def run(out: Path, image: Path | None = None) -> Path:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="ldc_jax operator demo")
-    parser.add_argument("--out", type=Path, default=Path("runs/demo"))
+    parser.add_argument("--out", type=Path, default=Path("runs/operators"))
     parser.add_argument("--image", type=Path, default=None)
     args = parser.parse_args(argv)
     run(args.out, args.image)

@@ -1,4 +1,4 @@
-"""The README's main job (operator demo) writes its report and pictures."""
+"""The operator demo (``python -m ldc_jax.demo``) writes its report and pictures."""
 
 from __future__ import annotations
 
