@@ -4,7 +4,7 @@
         [--conv-transpose model|xla|fast_wgrad|fast_wgrad_xla|subpixel] [--conv-impl xla|fast_wgrad]
         [--components all|whole,enhancer,...] [--runs 3] [--trace] [--top 15] [--out r.json]
 
-Examples (2-core CPU; the README's full-size table is these at --height 320 --width 640)::
+Examples (2-core CPU; the full-size table of ``benchmarks/README.md`` is these at --height 320 --width 640)::
 
     # the model as it stands (ConvTranspose through conv_transpose2d_fast_wgrad, XLA kernel gradient)
     python benchmarks/backward_profile.py --height 96 --width 192 --trace

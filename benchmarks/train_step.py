@@ -13,13 +13,13 @@ Examples (2-core CPU)::
     python benchmarks/train_step.py --config configs/demo.py --batch 4 --runs 5
     # the issue's full size: ~3 min on the 2-core machine with
     # --set model.conv_impl=fast_wgrad (a step ~17-20 s, inference ~4 s; the
-    # step took ~4.5 min before the transposed-conv fix, README)
+    # step took ~4.5 min before the transposed-conv fix, benchmarks/README.md)
     python benchmarks/train_step.py --height 320 --width 640 --bc 16 --batch 1 --runs 2 \\
         --infer-runs 3 --out benchmarks/results/cpu_320x640_b1.json
     # the allocator setting the issue suggests comparing with
     GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719476736 \\
         python benchmarks/train_step.py ...
-    # XLA:CPU's memory-optimised scheduler for the train step (README: -15 % peak RSS at full size)
+    # XLA:CPU's memory-optimised scheduler for the train step (benchmarks/README.md: -15 % peak RSS at full size)
     python benchmarks/train_step.py ... \\
         --set train.compiler_options=xla_cpu_scheduler_type=CPU_SCHEDULER_TYPE_MEMORY_OPTIMIZED
 

@@ -103,7 +103,7 @@ def make_train_step(
     whose recomputation depends on the cotangent) or ``"checkpoint"``
     (``nnx.remat``). XLA:CPU merges ``"checkpoint"``'s recomputation back into
     the forward, so there it saves nothing; ``"tied"`` it keeps
-    (``benchmarks/remat_memory.py``, README "Recomputation that XLA:CPU keeps").
+    (``benchmarks/remat_memory.py``, ``benchmarks/README.md``, "Recomputation that XLA:CPU keeps").
     ``remat_segments`` picks which segments are recomputed
     (``models.ldcnet.select_remat_segments``: ``"*"`` all, or patterns such as
     ``"level<=1/2"``); fewer keeps more memory and saves recomputation.

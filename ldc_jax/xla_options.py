@@ -12,7 +12,7 @@ what it does)::
 Values ``true`` / ``false`` become booleans and integers become ints; anything
 else stays a string. An empty value clears a list-valued option: for example
 ``xla_cpu_experimental_ynn_fusion_type=`` turns XLA:CPU's YNNPACK fusions off
-for the train step (README, "Recomputation that XLA:CPU keeps"). XLA rejects
+for the train step (``benchmarks/README.md``, "Recomputation that XLA:CPU keeps"). XLA rejects
 unknown names and bad values when the function compiles.
 """
 

@@ -133,7 +133,7 @@ def preset(name: str, **overrides: Any) -> LDCNetConfig:
 # forward order within each), with N for the resolution 1/N of each one's output
 # (relative to ``first_stride``). Widths at most double a level while pixels fall 4x, so
 # the finest segments hold most of the activations for a small share of the FLOPs
-# (README, "Recomputing only the full-resolution segments").
+# (``benchmarks/README.md``, "Recomputing only the full-resolution segments").
 REMAT_SEGMENTS: dict[str, int] = {
     **{f"img_encoder.{k}": 2**k for k in range(5)},
     **{f"img_decoder.{k}": 2 ** (3 - k) for k in range(4)},

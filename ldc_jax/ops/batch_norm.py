@@ -8,7 +8,7 @@ separate reductions and broadcasts; here the backward reads ``dy`` and ``x``
 once for both per-channel sums (one fused reduction) and once more for
 ``dx``. On XLA:CPU that is 1.4x faster over LDCNet's BN layers on their own
 (``benchmarks/batch_norm.py``); inside the whole train step it lowers the
-memory (peak RSS -0.6 GiB at 320 x 640) rather than the time (README).
+memory (peak RSS -0.6 GiB at 320 x 640) rather than the time (``benchmarks/README.md``).
 
 With ``axis_name`` the statistics are those of the global batch over that
 axis: synchronised batch norm. The hand-written backward is used inside
