@@ -15,9 +15,10 @@ from __future__ import annotations
 import sys
 
 from absl import app, flags, logging
-from ml_collections import config_flags
 
-_CONFIG = config_flags.DEFINE_config_file("config", "configs/demo.py", "experiment config file", lock_config=True)
+from ldc_jax.cli import define_config_file, parse_flags
+
+_CONFIG = define_config_file("config", "configs/demo.py", "experiment config file", lock_config=True)
 _CKPT = flags.DEFINE_string("checkpoint", None, "model checkpoint directory (default: WORKDIR/model)")
 _WORKDIR = flags.DEFINE_string("workdir", None, "a training workdir: its model/ and metrics.jsonl are used")
 _OUT = flags.DEFINE_string("out", None, "output directory (default: WORKDIR/report or CHECKPOINT/../eval)")
@@ -58,4 +59,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    app.run(main, flags_parser=parse_flags)

@@ -8,9 +8,10 @@ Multi-host: pass ``--coordinator host:port --num_processes N --process_id I``
 from __future__ import annotations
 
 from absl import app, flags, logging
-from ml_collections import config_flags
 
-_CONFIG = config_flags.DEFINE_config_file("config", "configs/demo.py", "experiment config file", lock_config=True)
+from ldc_jax.cli import define_config_file, parse_flags
+
+_CONFIG = define_config_file("config", "configs/demo.py", "experiment config file", lock_config=True)
 _WORKDIR = flags.DEFINE_string("workdir", None, "where checkpoints, logs and the report go", required=True)
 _COORD = flags.DEFINE_string("coordinator", None, "host:port of process 0 for jax.distributed")
 _NPROC = flags.DEFINE_integer("num_processes", None, "number of processes for jax.distributed")
@@ -33,4 +34,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    app.run(main, flags_parser=parse_flags)

@@ -272,18 +272,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _train_main(argv: Sequence[str]) -> int:
     from absl import flags
-    from ml_collections import config_flags
 
+    from ldc_jax.cli import define_config_file, parse_flags
+
+    command = ["python -m ldc_jax.enhance train", *argv]
     fv = flags.FlagValues()
-    config_flags.DEFINE_config_file("config", "configs/enhance_sci.py", "enhancement config file",
-                                    flag_values=fv, lock_config=True)
+    define_config_file("config", "configs/enhance_sci.py", "enhancement config file", flag_values=fv,
+                       lock_config=True, sys_argv=command)
     flags.DEFINE_string("workdir", None, "checkpoints, logs, previews and the exported model", flag_values=fv)
-    try:
-        fv(["python -m ldc_jax.enhance train", *argv])
-        if not fv.workdir:
-            raise flags.Error("--workdir is required")
-    except flags.Error as e:
-        print(f"python -m ldc_jax.enhance train: error: {e}", file=sys.stderr)
+    parse_flags(command, fv)  # bad flags or config overrides: one line on stderr, exit status 2
+    if not fv.workdir:
+        print("python -m ldc_jax.enhance train: error: --workdir is required", file=sys.stderr)
         return 2
     from ldc_jax.enhance_train import train
 

@@ -315,9 +315,10 @@ def main(argv: Sequence[str]) -> None:
 
 if __name__ == "__main__":
     from absl import app, flags
-    from ml_collections import config_flags
 
-    _CONFIG = config_flags.DEFINE_config_file(
+    from ldc_jax.cli import define_config_file, parse_flags
+
+    _CONFIG = define_config_file(
         "config", "configs/experiments/ablation_cpu.py", "experiment config file", lock_config=True)
     _WORKDIR = flags.DEFINE_string("workdir", None, "where the runs and the tables go", required=True)
-    app.run(main)
+    app.run(main, flags_parser=parse_flags)

@@ -1,0 +1,89 @@
+"""Flag parsing for the absl entry points (``train.py``, ``eval.py``, ``python -m ldc_jax.experiments``).
+
+ml_collections applies ``--config.a.b=value`` while absl parses the command line. A value
+of the wrong type comes back as absl's one-line "Flags parsing error", but a field that
+does not exist escapes as a ``KeyError`` or ``AttributeError`` traceback thirty lines long.
+``parse_flags`` turns both into one line and exit status 2. Without ``--config`` on the
+command line, ml_collections already loads the default file and applies the overrides
+when the flag is defined, so ``define_config_file`` does the same there.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import NoReturn
+
+from absl import flags
+from ml_collections import config_flags
+
+
+def config_override_error(error: BaseException, argv: Sequence[str]) -> str:
+    """The one-line message for an override that names no field of the config.
+
+    ml_collections raises a ``KeyError`` whose message is the quoted key with a suggestion
+    on a second line, sometimes wrapped in an ``AttributeError``; this unwraps it to one
+    line and names the overrides on the command line, since the error does not say which.
+    """
+    while error.args and isinstance(error.args[0], BaseException):
+        error = error.args[0]
+    text = error.args[0] if error.args and isinstance(error.args[0], str) else str(error)
+    text = " ".join(part.strip() for part in text.splitlines())
+    overrides = [a.split("=", 1)[0] for a in argv[1:] if a.startswith("--config.")]
+    where = f" (overrides given: {', '.join(overrides)})" if overrides else ""
+    return f"no such config field: {text}{where}"
+
+
+def _config_file(argv: Sequence[str]) -> str | None:
+    """The value of ``--config`` on the command line (``--config=F`` or ``--config F``), if any."""
+    for i, arg in enumerate(argv):
+        if arg.startswith("--config="):
+            return arg.split("=", 1)[1]
+        if arg == "--config" and i + 1 < len(argv):
+            return argv[i + 1]
+    return None
+
+
+def _exit_with(program: str, message: str) -> NoReturn:
+    print(f"{program}: error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
+def define_config_file(name: str, default: str, help_string: str, **kwargs) -> flags.FlagHolder:
+    """``config_flags.DEFINE_config_file``, with a misspelt override of the default file in one line."""
+    try:
+        return config_flags.DEFINE_config_file(name, default, help_string, **kwargs)
+    except (KeyError, AttributeError) as e:
+        argv = kwargs.get("sys_argv") or sys.argv
+        _exit_with(Path(argv[0]).name, f"{config_override_error(e, argv)}; the fields are those of {default}")
+
+
+def parse_flags(argv: list[str], flag_values: flags.FlagValues = flags.FLAGS) -> list[str]:
+    """Parse ``argv`` (program name first) into ``flag_values``; on bad input print one line and exit 2.
+
+    Use as ``app.run(main, flags_parser=parse_flags)``. Returns the arguments absl leaves.
+    """
+    program = Path(argv[0]).name if argv else "ldc_jax"
+    try:
+        rest = flag_values(argv)
+        if "config" in flag_values:
+            # ml_collections defers a config file that fails to load until the config is first read.
+            _ = flag_values["config"].value.get
+        return rest
+    except OSError as e:
+        lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+        message = f"--config={_config_file(argv)}: {lines[-1] if lines else e}"
+    except flags.Error as e:
+        message = f"{e} (--helpfull lists the flags)"
+    except (KeyError, AttributeError) as e:  # ml_collections: an override of a field that is not there
+        if isinstance(e, AttributeError) and "get_config" in str(e):
+            _exit_with(program, f"--config={_config_file(argv)}: the file defines no get_config()")
+        message = config_override_error(e, argv)
+        config_file = _config_file(argv)  # without --config, define_config_file has already reported it
+        if config_file:
+            message += f"; the fields are those of {config_file}"
+    _exit_with(program, message)
+
+
+__all__ = ["config_override_error", "define_config_file", "parse_flags"]

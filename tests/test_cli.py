@@ -1,0 +1,78 @@
+"""Bad command lines end in one line naming what is wrong, exit status 2, no traceback."""
+
+from __future__ import annotations
+
+import pytest
+from absl import flags
+
+from ldc_jax.cli import config_override_error, define_config_file, parse_flags
+from tests.conftest import ROOT, run_python
+
+ENTRY_POINTS = {
+    "train.py": ["train.py", "--workdir", "unused"],
+    "eval.py": ["eval.py"],
+    "experiments": ["-m", "ldc_jax.experiments", "--workdir", "unused"],
+    "enhance train": ["-m", "ldc_jax.enhance", "train", "--workdir", "unused"],
+}
+
+
+def one_line_error(args: list[str]) -> str:
+    proc = run_python(args, timeout=120, check=False)
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
+    assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("entry", ENTRY_POINTS)
+@pytest.mark.parametrize("with_config", [False, True], ids=["default config", "--config given"])
+def test_a_misspelt_override_names_the_field_and_the_config(entry, with_config):
+    args = ENTRY_POINTS[entry]
+    config = "configs/enhance_sci.py" if entry == "enhance train" else "configs/tiny.py"
+    extra = [f"--config={config}"] if with_config else []
+    line = one_line_error([*args, *extra, "--config.optim.lrr=1"])
+    assert "no such config field: 'lrr'" in line and 'Did you mean "lr"' in line, line
+    assert "--config.optim.lrr" in line
+    if with_config:
+        assert line.endswith(f"the fields are those of {config}"), line
+    else:
+        assert "the fields are those of configs/" in line, line  # the entry point's default file
+
+
+def test_a_missing_config_file_is_named(tmp_path):
+    missing = tmp_path / "nope.py"
+    line = one_line_error(["train.py", "--workdir", str(tmp_path / "w"), f"--config={missing}"])
+    assert line.startswith(f"train.py: error: --config={missing}:") and "No such file" in line, line
+    assert not (tmp_path / "w").exists()  # nothing was started
+
+
+def test_a_config_file_without_get_config_is_named(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("X = 1\n")
+    line = one_line_error(["train.py", "--workdir", str(tmp_path / "w"), f"--config={bad}"])
+    assert line == f"train.py: error: --config={bad}: the file defines no get_config()"
+
+
+def test_a_value_of_the_wrong_type_and_a_missing_flag_stay_one_line():
+    line = one_line_error(["train.py", "--workdir", "unused", "--config=configs/tiny.py", "--config.train.batch_size=abc"])
+    assert "--config.train.batch_size=abc" in line and "invalid literal for int()" in line, line
+    line = one_line_error(["train.py", "--config=configs/tiny.py"])
+    assert "--workdir" in line, line
+
+
+def test_a_good_command_line_parses_in_process():
+    argv = ["prog", f"--config={ROOT / 'configs/tiny.py'}", "--config.train.batch_size=7", "left"]
+    fv = flags.FlagValues()
+    define_config_file("config", str(ROOT / "configs/tiny.py"), "config", flag_values=fv, sys_argv=argv)
+    rest = parse_flags(argv, fv)
+    assert rest == ["prog", "left"]
+    assert fv.config.train.batch_size == 7
+
+
+def test_the_message_unwraps_what_ml_collections_raises():
+    inner = KeyError("'trian'\nDid you mean \"train\" instead of \"trian\"?")
+    for error in (inner, AttributeError(inner)):
+        assert config_override_error(error, ["p", "--config.trian.x=1", "--other"]) == (
+            "no such config field: 'trian' Did you mean \"train\" instead of \"trian\"? (overrides given: --config.trian.x)"
+        )
