@@ -50,8 +50,20 @@ def _exit_with(program: str, message: str) -> NoReturn:
     sys.exit(2)
 
 
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
 def define_config_file(name: str, default: str, help_string: str, **kwargs) -> flags.FlagHolder:
-    """``config_flags.DEFINE_config_file``, with a misspelt override of the default file in one line."""
+    """``config_flags.DEFINE_config_file``, with a misspelt override of the default file in one line.
+
+    The files under ``configs/`` import each other as ``configs.*``, and the defaults are
+    written relative to the repository root; both are made to work from any directory.
+    """
+    if (REPO_ROOT / "configs").is_dir():
+        if str(REPO_ROOT) not in sys.path:
+            sys.path.append(str(REPO_ROOT))
+        if not Path(default).is_absolute() and not Path(default).exists() and (REPO_ROOT / default).exists():
+            default = str(REPO_ROOT / default)
     try:
         return config_flags.DEFINE_config_file(name, default, help_string, **kwargs)
     except (KeyError, AttributeError) as e:

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import pytest
 from absl import flags
 
 from ldc_jax.cli import config_override_error, define_config_file, parse_flags
-from tests.conftest import ROOT, run_python
+from tests.conftest import ROOT, SUBPROCESS_ENV, run_python
 
 ENTRY_POINTS = {
     "train.py": ["train.py", "--workdir", "unused"],
@@ -76,3 +79,18 @@ def test_the_message_unwraps_what_ml_collections_raises():
         assert config_override_error(error, ["p", "--config.trian.x=1", "--other"]) == (
             "no such config field: 'trian' Did you mean \"train\" instead of \"trian\"? (overrides given: --config.trian.x)"
         )
+
+
+def test_entry_points_work_from_another_directory(tmp_path):
+    # Without the repository on PYTHONPATH: config files import `configs.*`, and the default
+    # config is written relative to the repository root.
+    env = {k: v for k, v in SUBPROCESS_ENV.items() if k != "PYTHONPATH"}
+    for args, config in (
+        (["-m", "ldc_jax.experiments", "--workdir", "w"], "configs/experiments/ablation_cpu.py"),
+        (["-m", "ldc_jax.experiments", "--workdir", "w", f"--config={ROOT / 'configs/experiments/iv_vs_baselines_cpu.py'}"],
+         "configs/experiments/iv_vs_baselines_cpu.py"),
+    ):
+        proc = subprocess.run([sys.executable, *args, "--config.optim.lrr=1"], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+        assert proc.stderr.strip().endswith(f"the fields are those of {ROOT / config}"), proc.stderr
