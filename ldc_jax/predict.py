@@ -35,20 +35,23 @@ def predict_depth(checkpoint_dir: str | Path, rgb: np.ndarray, sparse: np.ndarra
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="dense depth from one image and its sparse depth")
-    p.add_argument("--checkpoint", required=True)
-    p.add_argument("--image", required=True)
-    p.add_argument("--sparse", required=True)
-    p.add_argument("--output", required=True)
-    p.add_argument("--sparse-scale", type=float, default=depth_io.KITTI_DEPTH_SCALE)
-    p.add_argument("--color", default="")
-    p.add_argument("--flip-tta", action="store_true")
+    p.add_argument("--checkpoint", required=True,
+                   help="model directory: a trained WORKDIR/model or best, or `python -m ldc_jax.convert` output")
+    p.add_argument("--image", required=True, help="8-bit colour image (PNG/JPEG)")
+    p.add_argument("--sparse", required=True, help="16-bit sparse depth PNG, 0 = no return")
+    p.add_argument("--output", required=True, help="where the 16-bit dense depth PNG goes")
+    p.add_argument("--sparse-scale", type=float, default=depth_io.KITTI_DEPTH_SCALE,
+                   help="PNG value per metre of --sparse (default: KITTI's 256; --output is always written at 256)")
+    p.add_argument("--color", default="", help="also write a colour-mapped picture of the prediction here")
+    p.add_argument("--flip-tta", action="store_true", help="average with the prediction of the mirrored input")
     a = p.parse_args(argv)
     try:
         rgb = depth_io.read_rgb(a.image)
         sparse = depth_io.read_depth(a.sparse, scale=a.sparse_scale)
         if sparse.shape[:2] != rgb.shape[:2]:
             raise depth_io.DataError(f"{a.sparse}: {sparse.shape[1]}x{sparse.shape[0]} but {a.image} is {rgb.shape[1]}x{rgb.shape[0]}")
-    except depth_io.DataError as e:
+        checkpoint.read_metadata(a.checkpoint)  # before compiling anything
+    except (depth_io.DataError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     dense = predict_depth(a.checkpoint, rgb, sparse, flip_tta=a.flip_tta)

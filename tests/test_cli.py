@@ -94,3 +94,17 @@ def test_entry_points_work_from_another_directory(tmp_path):
                               capture_output=True, text=True, timeout=120)
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
         assert proc.stderr.strip().endswith(f"the fields are those of {ROOT / config}"), proc.stderr
+
+
+def test_predict_names_a_missing_checkpoint_before_compiling(tmp_path):
+    import numpy as np
+
+    from ldc_jax.data import depth_io
+
+    depth_io.write_rgb(tmp_path / "rgb.png", np.zeros((8, 8, 3), np.uint8))
+    depth_io.write_depth(tmp_path / "sparse.png", np.zeros((8, 8)))
+    line = one_line_error(["-m", "ldc_jax.predict", "--checkpoint", str(tmp_path / "nockpt"), "--image",
+                           str(tmp_path / "rgb.png"), "--sparse", str(tmp_path / "sparse.png"),
+                           "--output", str(tmp_path / "out.png")])
+    assert str(tmp_path / "nockpt") in line and "is not an ldc_jax model checkpoint" in line, line
+    assert not (tmp_path / "out.png").exists()
