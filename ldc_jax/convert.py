@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -40,14 +41,23 @@ class ConversionError(ValueError):
 # ---------------------------------------------------------------- reading
 
 
+def _last_line(error: BaseException) -> str:
+    """``Type: message`` on one line: torch's unpickler explains over several and ends with the cause."""
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    return f"{type(error).__name__}: {lines[-1][:200] if lines else ''}"
+
+
 def read_state_dict(path: str | Path) -> dict[str, np.ndarray]:
     """A flat ``{name: array}`` from a ``.pth``/``.pt`` or ``.npz`` file, wrapper and prefix removed."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"checkpoint {path} does not exist")
     if path.suffix == ".npz":
-        with np.load(path, allow_pickle=False) as data:
-            raw: Mapping[str, Any] = {k: data[k] for k in data.files}
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                raw: Mapping[str, Any] = {k: data[k] for k in data.files}
+        except Exception as e:  # numpy's zip/format errors vary; all mean the file is not a usable .npz
+            raise ConversionError(f"{path}: not a readable .npz state dict ({_last_line(e)})") from e
     elif path.suffix in (".pth", ".pt", ".ckpt", ".tar"):
         try:
             import torch
@@ -56,7 +66,10 @@ def read_state_dict(path: str | Path) -> dict[str, np.ndarray]:
                 f"reading {path} needs PyTorch (pip install 'ldc_jax[torch]', the CPU wheel is "
                 f"enough), or convert it to .npz elsewhere with numpy"
             ) from e
-        raw = torch.load(path, map_location="cpu", weights_only=True)
+        try:
+            raw = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as e:  # torch's unpickler raises many types for a damaged or foreign file
+            raise ConversionError(f"{path}: not a readable PyTorch checkpoint ({_last_line(e)})") from e
     else:
         raise ConversionError(f"{path}: unknown checkpoint type {path.suffix!r} (want .pth, .pt or .npz)")
     return normalise_state_dict(raw, source=str(path))
@@ -307,7 +320,7 @@ def load_released_sci_training(path: str | Path, *, stages: int = 3):
     return model
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--input", required=True, help=".pth/.pt/.npz state dict")
     parser.add_argument("--output", required=True, help="directory for the orbax checkpoint")
@@ -315,7 +328,11 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     from ldc_jax import checkpoint
 
-    model = load_released_ldcnet(args.input) if args.model == "ldcnet" else load_released_sci(args.input)
+    try:
+        model = load_released_ldcnet(args.input) if args.model == "ldcnet" else load_released_sci(args.input)
+    except (ConversionError, FileNotFoundError, ImportError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     meta = {"source": str(args.input), "model": args.model}
     if args.model == "ldcnet":
         import dataclasses
@@ -326,7 +343,8 @@ def main(argv: list[str] | None = None) -> None:
     checkpoint.save_model(args.output, model, metadata=meta)
     n = sum(int(x.size) for x in jax.tree.leaves(nnx.state(model, nnx.Param)))
     print(f"wrote {args.output}: {args.model}, {n:,} parameters, from {args.input}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

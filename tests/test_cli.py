@@ -108,3 +108,17 @@ def test_predict_names_a_missing_checkpoint_before_compiling(tmp_path):
                            "--output", str(tmp_path / "out.png")])
     assert str(tmp_path / "nockpt") in line and "is not an ldc_jax model checkpoint" in line, line
     assert not (tmp_path / "out.png").exists()
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".pth"])
+def test_convert_names_a_damaged_checkpoint(tmp_path, suffix):
+    import importlib.util
+
+    if suffix == ".pth" and importlib.util.find_spec("torch") is None:
+        pytest.skip("reading .pth needs PyTorch")
+    damaged = tmp_path / f"damaged{suffix}"
+    damaged.write_bytes(b"\x80\x02 this is not a checkpoint")
+    line = one_line_error(["-m", "ldc_jax.convert", "--input", str(damaged), "--output", str(tmp_path / "out")])
+    kind = "PyTorch checkpoint" if suffix == ".pth" else ".npz state dict"
+    assert line.startswith(f"error: {damaged}: not a readable {kind}"), line
+    assert not (tmp_path / "out").exists()
