@@ -16,7 +16,7 @@ import sys
 
 from absl import app, flags, logging
 
-from ldc_jax.cli import define_config_file, parse_flags
+from ldc_jax.cli import define_config_file, input_errors_in_one_line, parse_flags
 
 _CONFIG = define_config_file("config", "configs/demo.py", "experiment config file", lock_config=True)
 _CKPT = flags.DEFINE_string("checkpoint", None, "model checkpoint directory (default: WORKDIR/model)")
@@ -51,7 +51,9 @@ def main(argv: list[str]) -> None:
         raise app.UsageError("give --checkpoint, --workdir, or --predictions with --groundtruth")
     out = Path(_OUT.value) if _OUT.value else (workdir / "report" if workdir else ckpt.parent / "eval")
     metrics_jsonl = workdir / "metrics.jsonl" if workdir else None
-    results = evaluate_checkpoint(_CONFIG.value, ckpt, out, baseline=not _NO_BASELINE.value, metrics_jsonl=metrics_jsonl)
+    with input_errors_in_one_line("eval.py"):
+        results = evaluate_checkpoint(_CONFIG.value, ckpt, out, baseline=not _NO_BASELINE.value,
+                                      metrics_jsonl=metrics_jsonl)
     from ldc_jax.report import comparison_table
 
     print(comparison_table(results))

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from absl import app, flags, logging
 
-from ldc_jax.cli import define_config_file, parse_flags
+from ldc_jax.cli import define_config_file, input_errors_in_one_line, parse_flags
 
 _CONFIG = define_config_file("config", "configs/demo.py", "experiment config file", lock_config=True)
 _WORKDIR = flags.DEFINE_string("workdir", None, "where checkpoints, logs and the report go", required=True)
@@ -30,7 +30,8 @@ def main(argv: list[str]) -> None:
         )
     from ldc_jax.train_lib import train_and_evaluate
 
-    train_and_evaluate(_CONFIG.value, _WORKDIR.value)
+    with input_errors_in_one_line("train.py"):
+        train_and_evaluate(_CONFIG.value, _WORKDIR.value)
 
 
 if __name__ == "__main__":

@@ -3,15 +3,17 @@
 ml_collections applies ``--config.a.b=value`` while absl parses the command line. A value
 of the wrong type comes back as absl's one-line "Flags parsing error", but a field that
 does not exist escapes as a ``KeyError`` or ``AttributeError`` traceback thirty lines long.
-``parse_flags`` turns both into one line and exit status 2. Without ``--config`` on the
+``parse_flags`` turns both into one line and exit status 2; ``input_errors_in_one_line``
+does the same for bad data met later (exit status 1). Without ``--config`` on the
 command line, ml_collections already loads the default file and applies the overrides
 when the flag is defined, so ``define_config_file`` does the same there.
 """
 
 from __future__ import annotations
 
+import contextlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import NoReturn
 
@@ -45,9 +47,21 @@ def _config_file(argv: Sequence[str]) -> str | None:
     return None
 
 
-def _exit_with(program: str, message: str) -> NoReturn:
+def _exit_with(program: str, message: str, status: int = 2) -> NoReturn:
     print(f"{program}: error: {message}", file=sys.stderr)
-    sys.exit(2)
+    sys.exit(status)
+
+
+@contextlib.contextmanager
+def input_errors_in_one_line(program: str) -> Iterator[None]:
+    """Inside, a ``DataError`` (unreadable or inconsistent data) or a missing file ends the
+    program with its message on one line and exit status 1; other errors keep their traceback."""
+    from ldc_jax.data.depth_io import DataError
+
+    try:
+        yield
+    except (DataError, FileNotFoundError) as e:
+        _exit_with(program, str(e), status=1)
 
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -98,4 +112,4 @@ def parse_flags(argv: list[str], flag_values: flags.FlagValues = flags.FLAGS) ->
     _exit_with(program, message)
 
 
-__all__ = ["config_override_error", "define_config_file", "parse_flags"]
+__all__ = ["config_override_error", "define_config_file", "input_errors_in_one_line", "parse_flags"]

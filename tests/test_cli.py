@@ -19,13 +19,15 @@ ENTRY_POINTS = {
 }
 
 
-def one_line_error(args: list[str]) -> str:
-    proc = run_python(args, timeout=120, check=False)
-    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
+def one_line_error(args: list[str], status: int = 2, *, only_line: bool = True) -> str:
+    """The error line of a command that must fail with ``status`` and no traceback. With
+    ``only_line``, nothing else may be on stderr (commands that start JAX may log there first)."""
+    proc = run_python(args, timeout=300, check=False)
+    assert proc.returncode == status, (proc.returncode, proc.stderr[-2000:])
     assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1, proc.stderr
-    return lines[0]
+    assert len(lines) == 1 if only_line else lines, proc.stderr
+    return lines[-1]
 
 
 @pytest.mark.parametrize("entry", ENTRY_POINTS)
@@ -122,3 +124,13 @@ def test_convert_names_a_damaged_checkpoint(tmp_path, suffix):
     kind = "PyTorch checkpoint" if suffix == ".pth" else ".npz state dict"
     assert line.startswith(f"error: {damaged}: not a readable {kind}"), line
     assert not (tmp_path / "out").exists()
+
+
+def test_bad_data_met_after_start_up_is_one_line(tmp_path):
+    missing = tmp_path / "no_kitti_here"
+    line = one_line_error(["train.py", "--config=configs/tiny.py", f"--workdir={tmp_path / 'w'}", "--config.data.name=kitti",
+                           f"--config.data.root={missing}"], status=1, only_line=False)
+    assert line == f"train.py: error: {missing}: dataset root folder does not exist", line
+    line = one_line_error(["eval.py", "--config=configs/tiny.py", f"--checkpoint={tmp_path / 'nockpt'}"], status=1,
+                          only_line=False)
+    assert line.startswith(f"eval.py: error: {tmp_path / 'nockpt'} is not an ldc_jax model checkpoint"), line
