@@ -99,12 +99,13 @@ def parse_flags(argv: list[str], flag_values: flags.FlagValues = flags.FLAGS) ->
         return rest
     except OSError as e:
         lines = [line.strip() for line in str(e).splitlines() if line.strip()]
-        message = f"--config={_config_file(argv)}: {lines[-1] if lines else e}"
+        given = _config_file(argv)
+        message = f"{f'--config={given}' if given else 'the default --config'}: {lines[-1] if lines else e}"
     except flags.Error as e:
         message = f"{e} (--helpfull lists the flags)"
     except (KeyError, AttributeError) as e:  # ml_collections: an override of a field that is not there
         if isinstance(e, AttributeError) and "get_config" in str(e):
-            _exit_with(program, f"--config={_config_file(argv)}: the file defines no get_config()")
+            _exit_with(program, f"--config={_config_file(argv) or '(default)'}: the file defines no get_config()")
         message = config_override_error(e, argv)
         config_file = _config_file(argv)  # without --config, define_config_file has already reported it
         if config_file:
