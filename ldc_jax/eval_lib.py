@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -80,6 +81,7 @@ def evaluate(
     out_dir = Path(out_dir) if out_dir is not None else None
     written_panels = 0
     n_batches = math.ceil(len(source) / batch_size)
+    start = first_done = time.perf_counter()
     for b, batch in enumerate(eval_batches(source, batch_size=batch_size)):
         names = batch.pop("names")
         mask = batch.pop("mask")
@@ -100,8 +102,13 @@ def evaluate(
                     )
                     panels.write_panel(out_dir / "panels" / f"{name}.png", panel)
                     written_panels += 1
-        if (b + 1) % 10 == 0 or b + 1 == n_batches:
-            log(f"eval: {b + 1}/{n_batches} batches")
+        if b == 0:
+            first_done = time.perf_counter()
+            log(f"eval: 1/{n_batches} batches in {first_done - start:.0f} s (compiling included)")
+        elif (b + 1) % 10 == 0 or b + 1 == n_batches:
+            now = time.perf_counter()
+            left = (now - first_done) / b * (n_batches - b - 1)  # from the batches after the compile
+            log(f"eval: {b + 1}/{n_batches} batches, {now - start:.0f} s" + (f", about {left:.0f} s left" if left else ""))
     result = metrics.result()
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)

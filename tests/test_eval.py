@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -90,7 +91,12 @@ def test_evaluation_is_deterministic(tmp_path):
     state = initial_state(config, run)
     source = make_source(config.data, "test", seed=config.seed)
     kw = dict(batch_size=3, mesh=run["mesh"], num_panels=0)  # 4 samples: the last batch is padded
-    first = eval_lib.evaluate(run["predict"], state.params, state.batch_stats, source, out_dir=tmp_path / "a", **kw)
+    progress: list[str] = []
+    first = eval_lib.evaluate(run["predict"], state.params, state.batch_stats, source, out_dir=tmp_path / "a",
+                              log=progress.append, **kw)
+    assert len(progress) == 2, progress
+    assert re.fullmatch(r"eval: 1/2 batches in \d+ s \(compiling included\)", progress[0]), progress
+    assert re.fullmatch(r"eval: 2/2 batches, \d+ s", progress[1]), progress  # nothing left to estimate
     second = eval_lib.evaluate(run["predict"], state.params, state.batch_stats, source, out_dir=tmp_path / "b", **kw)
     assert first["per_image"] == second["per_image"] and len(first["per_image"]) == 4
     assert (tmp_path / "a" / "metrics.json").read_text() == (tmp_path / "b" / "metrics.json").read_text()
