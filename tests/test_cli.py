@@ -66,6 +66,7 @@ def test_a_value_of_the_wrong_type_and_a_missing_flag_stay_one_line():
     assert "--workdir" in line, line
 
 
+@pytest.mark.filterwarnings("ignore:the load_module:DeprecationWarning")  # ml_collections loading the file
 def test_a_good_command_line_parses_in_process():
     argv = ["prog", f"--config={ROOT / 'configs/tiny.py'}", "--config.train.batch_size=7", "left"]
     fv = flags.FlagValues()
