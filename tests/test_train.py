@@ -42,6 +42,14 @@ def test_one_step_smokerun_python(tmp_path):
     model = checkpoint.load_model(tmp_path / "model")
     assert model.config.bc == config.model.bc
 
+    # The main job's second command, on this workdir: the exported model gives the same numbers.
+    proc = run_python(["eval.py", "--config", "configs/tiny.py", "--config.train.num_steps=1", "--workdir", str(tmp_path)])
+    report = tmp_path / "report"
+    again = json.loads((report / "metrics.json").read_text())
+    assert again["per_image"] == metrics["per_image"]
+    assert "IP-Basic (fast)" in json.loads((report / "comparison.json").read_text())
+    assert (report / "report.md").exists() and f"report: {report / 'report.md'}" in proc.stdout
+
 
 def test_non_finite_updates_are_skipped_and_counted():
     config = tiny.get_config()
