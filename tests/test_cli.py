@@ -1,4 +1,4 @@
-"""Bad command lines end in one line naming what is wrong, exit status 2, no traceback."""
+"""Bad command lines and unreadable input end in one line naming what is wrong (exit 2 or 1), no traceback."""
 
 from __future__ import annotations
 
