@@ -37,6 +37,13 @@ def config_override_error(error: BaseException, argv: Sequence[str]) -> str:
     return f"no such config field: {text}{where}"
 
 
+def last_line(error: BaseException) -> str:
+    """The last non-empty line of an error's message: where libraries that explain over
+    several lines (ml_collections loading a file, torch's unpickler) put the cause."""
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    return lines[-1] if lines else ""
+
+
 def _config_file(argv: Sequence[str]) -> str | None:
     """The value of ``--config`` on the command line (``--config=F`` or ``--config F``), if any."""
     for i, arg in enumerate(argv):
@@ -98,9 +105,8 @@ def parse_flags(argv: list[str], flag_values: flags.FlagValues = flags.FLAGS) ->
             _ = flag_values["config"].value.get
         return rest
     except OSError as e:
-        lines = [line.strip() for line in str(e).splitlines() if line.strip()]
         given = _config_file(argv)
-        message = f"{f'--config={given}' if given else 'the default --config'}: {lines[-1] if lines else e}"
+        message = f"{f'--config={given}' if given else 'the default --config'}: {last_line(e) or e}"
     except flags.Error as e:
         message = f"{e} (--helpfull lists the flags)"
     except (KeyError, AttributeError) as e:  # ml_collections: an override of a field that is not there
@@ -113,4 +119,4 @@ def parse_flags(argv: list[str], flag_values: flags.FlagValues = flags.FLAGS) ->
     _exit_with(program, message)
 
 
-__all__ = ["config_override_error", "define_config_file", "input_errors_in_one_line", "parse_flags"]
+__all__ = ["config_override_error", "define_config_file", "input_errors_in_one_line", "last_line", "parse_flags"]

@@ -41,10 +41,11 @@ class ConversionError(ValueError):
 # ---------------------------------------------------------------- reading
 
 
-def _last_line(error: BaseException) -> str:
-    """``Type: message`` on one line: torch's unpickler explains over several and ends with the cause."""
-    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
-    return f"{type(error).__name__}: {lines[-1][:200] if lines else ''}"
+def _one_line(error: BaseException) -> str:
+    """``Type: cause`` of a reader's error on one line (``cli.last_line``, cut at 200 characters)."""
+    from ldc_jax.cli import last_line
+
+    return f"{type(error).__name__}: {last_line(error)[:200]}"
 
 
 def read_state_dict(path: str | Path) -> dict[str, np.ndarray]:
@@ -57,7 +58,7 @@ def read_state_dict(path: str | Path) -> dict[str, np.ndarray]:
             with np.load(path, allow_pickle=False) as data:
                 raw: Mapping[str, Any] = {k: data[k] for k in data.files}
         except Exception as e:  # numpy's zip/format errors vary; all mean the file is not a usable .npz
-            raise ConversionError(f"{path}: not a readable .npz state dict ({_last_line(e)})") from e
+            raise ConversionError(f"{path}: not a readable .npz state dict ({_one_line(e)})") from e
     elif path.suffix in (".pth", ".pt", ".ckpt", ".tar"):
         try:
             import torch
@@ -69,7 +70,7 @@ def read_state_dict(path: str | Path) -> dict[str, np.ndarray]:
         try:
             raw = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as e:  # torch's unpickler raises many types for a damaged or foreign file
-            raise ConversionError(f"{path}: not a readable PyTorch checkpoint ({_last_line(e)})") from e
+            raise ConversionError(f"{path}: not a readable PyTorch checkpoint ({_one_line(e)})") from e
     else:
         raise ConversionError(f"{path}: unknown checkpoint type {path.suffix!r} (want .pth, .pt or .npz)")
     return normalise_state_dict(raw, source=str(path))

@@ -43,7 +43,7 @@ def test_one_step_smokerun_python(tmp_path):
     assert model.config.bc == config.model.bc
 
     # The main job's second command, on this workdir: the exported model gives the same numbers.
-    proc = run_python(["eval.py", "--config", "configs/tiny.py", "--config.train.num_steps=1", "--workdir", str(tmp_path)])
+    proc = run_python(["eval.py", "--config", "configs/tiny.py", "--workdir", str(tmp_path)])
     report = tmp_path / "report"
     again = json.loads((report / "metrics.json").read_text())
     assert again["per_image"] == metrics["per_image"]
