@@ -16,7 +16,11 @@ broadcasting product and the reshaped softmax; ``PositionAttention`` itself. For
 1/8 of the input, 4bc .. 32bc channels, at the given input size) each is timed
 forward and forward+backward (gradients in the block's input and all of its
 parameters, as in training) and compared with the released order; a markdown
-table of medians. ``--conv-impl`` picks the 1x1 convolutions' function as
+table of medians. Every variant, the released order included, is also compared
+with the released order computed in float64, by the error's norm relative to
+the float64 result's norm over the whole gradient (``norm_rel_err_*``): the
+float32 variants sum in different orders, so an element-wise or per-leaf
+maximum is dominated by small entries and moves with the CPU's vector width. ``--conv-impl`` picks the 1x1 convolutions' function as
 ``LDCNetConfig.conv_impl`` does. Every function is compiled and run once, then
 all are called in turn ``--runs`` times (``common.interleaved_medians``).
 """
@@ -39,7 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import interleaved_medians, max_rel_diff, write_results  # noqa: E402
+from benchmarks.common import interleaved_medians, max_rel_diff, norm_rel_err, write_results  # noqa: E402
 from ldc_jax.models.fusion import PositionAttention  # noqa: E402
 
 LEVELS = (1, 2, 4, 8)
@@ -89,6 +93,21 @@ def _value_and_grad_fns(forward, att: PositionAttention, f: jax.Array, cot: jax.
     return (jax.jit(value), jax.jit(jax.grad(loss, argnums=(0, 1)))), (state, f)
 
 
+def _released_float64(att: PositionAttention, f: jax.Array, cot: jax.Array) -> tuple[np.ndarray, Any]:
+    """The released order's value and gradients (state, input) in float64, as NumPy arrays."""
+    graphdef, state = nnx.split(att)
+    with jax.enable_x64(True):
+        state64 = jax.tree.map(lambda a: jnp.asarray(np.asarray(a), jnp.float64), state)
+        f64, cot64 = jnp.asarray(np.asarray(f), jnp.float64), jnp.asarray(np.asarray(cot), jnp.float64)
+
+        def value(state, f):
+            return conv_then_pool(nnx.merge(graphdef, state), f)
+
+        y = value(state64, f64)
+        g = jax.grad(lambda s, x: jnp.vdot(value(s, x), cot64), argnums=(0, 1))(state64, f64)
+        return np.asarray(y), jax.tree.map(np.asarray, g)
+
+
 def measure_level(level: int, args: argparse.Namespace) -> dict[str, Any]:
     """Every variant at one fusion level: its agreement with the released order, median times (ms)."""
     h, w, c = args.height // level, args.width // level, 4 * args.bc * level
@@ -108,6 +127,12 @@ def measure_level(level: int, args: argparse.Namespace) -> dict[str, Any]:
             "max_rel_diff_value": max_rel_diff(y, y_ref),
             "max_rel_diff_grad": max(max_rel_diff(a, b) for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(g_ref))),
         })
+    y64, g64 = _released_float64(att, f, cot)
+    for name, (y, g) in outputs.items():
+        row["variants"][name].update({
+            "norm_rel_err_value": norm_rel_err(y, y64),
+            "norm_rel_err_grad": norm_rel_err(jax.tree.leaves(g), jax.tree.leaves(g64)),
+        })
     calls = {}
     for name, ((fwd, fb), call_args) in built.items():
         calls[f"{name}/fwd"] = lambda fwd=fwd, a=call_args: jax.block_until_ready(fwd(*a))
@@ -126,18 +151,20 @@ def markdown(results: dict[str, Any]) -> str:
         f"bc={s['bc']}, float32, conv_impl={s['conv_impl']}, {results['env']['device']} ({results['env']['cpu_count']} CPUs); "
         f"median of {s['runs']}",
         "",
-        "| level | block (N, h, w, C) | order | forward ms | fwd+bwd ms | max rel. diff (value, grads) |",
-        "|---|---|---|---:|---:|---|",
+        "| level | block (N, h, w, C) | order | forward ms | fwd+bwd ms | max rel. diff (value, grads) "
+        "| error vs float64 (value, grads) |",
+        "|---|---|---|---:|---:|---|---|",
     ]
     for row in results["rows"]:
         for name, v in row["variants"].items():
             diff = f"{v['max_rel_diff_value']:.1e}, {v['max_rel_diff_grad']:.1e}" if "max_rel_diff_value" in v else "reference"
+            err = f"{v['norm_rel_err_value']:.1e}, {v['norm_rel_err_grad']:.1e}"
             lines.append(f"| 1/{row['level']} | {tuple(row['shape'])} | {name} | {v['fwd_median_ms']:.1f} | "
-                         f"{v['fwd_bwd_median_ms']:.1f} | {diff} |")
+                         f"{v['fwd_bwd_median_ms']:.1f} | {diff} | {err} |")
     total = {name: [sum(r["variants"][name][k] for r in results["rows"]) for k in ("fwd_median_ms", "fwd_bwd_median_ms")]
              for name in results["rows"][0]["variants"]}
     for name, (fwd, fb) in total.items():
-        lines.append(f"| all | | {name} | {fwd:.1f} | {fb:.1f} | |")
+        lines.append(f"| all | | {name} | {fwd:.1f} | {fb:.1f} | | |")
     return "\n".join(lines)
 
 

@@ -117,3 +117,15 @@ def max_rel_diff(a: Any, ref: Any) -> float:
     """``max |a - ref| / max |ref|`` in float64 (arrays of any library that NumPy can read)."""
     a, ref = np.asarray(a, np.float64), np.asarray(ref, np.float64)
     return float(np.max(np.abs(a - ref)) / max(float(np.max(np.abs(ref))), 1e-30))
+
+
+def norm_rel_err(got: Any, ref: Any) -> float:
+    """``||got - ref|| / ||ref||`` in float64, over all arrays of two equal-length lists
+    (or two arrays) taken together as one vector."""
+    got = got if isinstance(got, (list, tuple)) else [got]
+    ref = ref if isinstance(ref, (list, tuple)) else [ref]
+    if len(got) != len(ref):
+        raise ValueError(f"{len(got)} arrays against {len(ref)}")
+    diff = sum(float(np.sum((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2)) for a, b in zip(got, ref))
+    norm = sum(float(np.sum(np.asarray(b, np.float64) ** 2)) for b in ref)
+    return float(np.sqrt(diff / max(norm, 1e-300)))

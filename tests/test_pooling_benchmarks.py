@@ -19,9 +19,13 @@ def test_attention_pooling_variants_agree(tmp_path, capsys):
     for row in results["rows"]:
         names = list(row["variants"])
         assert names == list(attention_pooling.VARIANTS)
-        for name in names[1:]:
+        # Judged against the released order in float64, by the error's norm over the
+        # whole gradient: float32 variants that sum in other orders differ from each
+        # other most in the smallest entries, by an amount that depends on the CPU's
+        # vector width. A wrong pooling axis or a missing term is an error of order 1.
+        for name in names:
             v = row["variants"][name]
-            assert v["max_rel_diff_value"] < 1e-5 and v["max_rel_diff_grad"] < 1e-4, (row["level"], name, v)
+            assert v["norm_rel_err_value"] < 1e-6 and v["norm_rel_err_grad"] < 1e-6, (row["level"], name, v)
         assert all(v["fwd_median_ms"] > 0 and v["fwd_bwd_median_ms"] > 0 for v in row["variants"].values())
     table = capsys.readouterr().out
     assert "| all | | ldc_jax (pool, then conv, ops.pooling sums, 4-d softmax) |" in table
