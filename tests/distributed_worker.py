@@ -27,7 +27,8 @@ def main() -> None:
     p.add_argument("--port", type=int, default=0)
     p.add_argument("--remat", default="", choices=("", "tied", "checkpoint"), help="train.remat_impl; empty: no remat")
     a = p.parse_args()
-    os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={a.devices}"
+    # kept: flags already given (e.g. --xla_cpu_max_isa for a run at another vector width)
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={a.devices}".strip()
     import jax
 
     if a.process_id >= 0:

@@ -200,7 +200,7 @@ def shard_map_check() -> None:
 
 
 def test_shard_map_and_pmap_over_four_devices():
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4".strip(), "PYTHONPATH": str(ROOT)}
     code = "from tests.test_batch_norm import shard_map_check; shard_map_check(); print('ok')"
     run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0 and run.stdout.strip().endswith("ok"), run.stderr[-3000:]
