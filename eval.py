@@ -12,7 +12,7 @@ mode over saved depth maps.
 
 from __future__ import annotations
 
-import sys
+from pathlib import Path
 
 from absl import app, flags, logging
 
@@ -31,19 +31,18 @@ _NO_BASELINE = flags.DEFINE_bool("no_baseline", False, "skip the IP-Basic baseli
 def main(argv: list[str]) -> None:
     del argv
     logging.set_verbosity(logging.WARNING)
-    from pathlib import Path
+    # Imported after flag parsing, so that --help and a bad flag answer before JAX starts up.
+    from ldc_jax.evaluate.predictions import score_folders  # noqa: PLC0415
+    from ldc_jax.evaluate.report import comparison_table  # noqa: PLC0415
+    from ldc_jax.evaluate.run import evaluate_checkpoint  # noqa: PLC0415
 
     if _PRED.value or _GT.value:
-        from ldc_jax import evaluate_predictions
-
-        args = ["--predictions", _PRED.value or "", "--groundtruth", _GT.value or ""]
-        if _IMAGES.value:
-            args += ["--images", _IMAGES.value]
-        if _OUT.value:
-            args += ["--out", _OUT.value]
-        sys.exit(evaluate_predictions.main(args))
-
-    from ldc_jax.eval_run import evaluate_checkpoint
+        if not (_PRED.value and _GT.value):
+            raise app.UsageError("--predictions and --groundtruth go together")
+        with input_errors_in_one_line("eval.py"):
+            print(score_folders(Path(_PRED.value), Path(_GT.value), images=Path(_IMAGES.value) if _IMAGES.value else None,
+                                out=Path(_OUT.value) if _OUT.value else None), end="")
+        return
 
     workdir = Path(_WORKDIR.value) if _WORKDIR.value else None
     ckpt = Path(_CKPT.value) if _CKPT.value else (workdir / "model" if workdir else None)
@@ -54,8 +53,6 @@ def main(argv: list[str]) -> None:
     with input_errors_in_one_line("eval.py"):
         results = evaluate_checkpoint(_CONFIG.value, ckpt, out, baseline=not _NO_BASELINE.value,
                                       metrics_jsonl=metrics_jsonl)
-    from ldc_jax.report import comparison_table
-
     print(comparison_table(results))
     print(f"report: {out / 'report.md'}")
 

@@ -28,7 +28,8 @@ def main(argv: list[str]) -> None:
         jax.distributed.initialize(
             coordinator_address=_COORD.value, num_processes=_NPROC.value, process_id=_PID.value
         )
-    from ldc_jax.train_lib import train_and_evaluate
+    # Imported after flag parsing, so that --help and a bad flag answer before JAX starts up.
+    from ldc_jax.train.run import train_and_evaluate  # noqa: PLC0415
 
     with input_errors_in_one_line("train.py"):
         train_and_evaluate(_CONFIG.value, _WORKDIR.value)

@@ -84,8 +84,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from flax import nnx  # noqa: E402
 
-from benchmarks.model_forward import make_batch  # noqa: E402
 from benchmarks.common import cpu_description, interleaved_medians, write_results  # noqa: E402
+from benchmarks.model_forward import make_batch  # noqa: E402
 from ldc_jax import ops  # noqa: E402
 from ldc_jax.losses import ldcnet_loss  # noqa: E402
 from ldc_jax.models import layers  # noqa: E402

@@ -48,7 +48,13 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import cpu_description, cpu_words, interleaved_medians, max_rel_diff, write_results  # noqa: E402
+from benchmarks.common import (  # noqa: E402
+    cpu_description,
+    cpu_words,
+    interleaved_medians,
+    max_rel_diff,
+    write_results,
+)
 from ldc_jax import ops  # noqa: E402
 from ldc_jax.ops import conv_vjp  # noqa: E402
 from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad  # noqa: E402

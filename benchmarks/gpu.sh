@@ -29,7 +29,7 @@ cd "$ROOT"
 START=$SECONDS
 
 # What the benchmark imports (jax, flax, optax, grain, orbax, ml_collections ...).
-probe='import jax, ml_collections, ldc_jax.train_lib'
+probe='import jax, ml_collections, ldc_jax.train.run'
 
 pick_python() {
   local cand

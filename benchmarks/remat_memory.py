@@ -43,10 +43,11 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from benchmarks.common import write_results  # noqa: E402
-from ldc_jax import train_step as ts  # noqa: E402
+from ldc_jax.models import functional
 from ldc_jax.models.ldcnet import LDCNetConfig  # noqa: E402
 from ldc_jax.models.remat import tied_remat  # noqa: E402
-from ldc_jax.xla_options import parse_compiler_options  # noqa: E402
+from ldc_jax.train import step as ts  # noqa: E402
+from ldc_jax.train.compiler import parse_compiler_options  # noqa: E402
 
 
 def _layer(w: jax.Array, x: jax.Array) -> jax.Array:
@@ -111,7 +112,7 @@ def ldcnet_rows(
     impls: tuple[str, ...] = ("none", "checkpoint", "tied"),
 ) -> dict[str, dict]:
     cfg = LDCNetConfig(bc=bc, conv_impl=conv_impl)
-    graphdef, params, stats = ts.split_model(ts.abstract_model(cfg), train=True)
+    graphdef, params, stats = functional.split_model(functional.abstract_model(cfg), train=True)
     tx = optax.adam(1e-3)
     loss_cfg = ml_collections.ConfigDict(dict(reduction="valid", alpha=0.15, beta=0.3, ycbcr_mode="true"))
     state = jax.eval_shape(lambda: ts.create_train_state(params, stats, tx))

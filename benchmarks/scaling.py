@@ -5,7 +5,7 @@
         [--out scaling.json]
 
 Each device count runs ``benchmarks/train_step.py --mode train`` in its own
-process (the real jitted step of ``ldc_jax.train_lib.build`` over a 1-D
+process (the real jitted step of ``ldc_jax.train.run.build`` over a 1-D
 ``"data"`` mesh of that many devices, global batch = devices x per-device
 batch), so the table shows compile time, median step time, images/s, the
 speed-up over the smallest count and the per-device efficiency.

@@ -35,18 +35,18 @@ if str(ROOT) not in sys.path:
 
 from benchmarks.common import cpu_description, cpu_words, write_results  # noqa: E402
 from benchmarks.train_step import load_config, set_value, synthetic_batch  # noqa: E402
-from ldc_jax.train_lib import build, initial_state  # noqa: E402
+from ldc_jax.train.run import build, initial_state  # noqa: E402
 
 
 def measure(config, seed: int) -> dict[str, float]:
     t0 = time.perf_counter()
     run = build(config)
     state = initial_state(config, run)
-    batch = synthetic_batch(run["mesh"], config.train.batch_size, config.data.crop_height,
+    batch = synthetic_batch(run.mesh, config.train.batch_size, config.data.crop_height,
                             config.data.crop_width, seed)
     key = jax.random.key(0)
     t1 = time.perf_counter()
-    traced = run["step"].trace(state, batch, key)
+    traced = run.step.trace(state, batch, key)
     t2 = time.perf_counter()
     lowered = traced.lower()
     t3 = time.perf_counter()

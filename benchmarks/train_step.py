@@ -25,14 +25,14 @@ Examples (2-core CPU)::
 
 What is measured:
 
-- ``train``: the jitted step ``run["step"]`` of ``ldc_jax.train_lib.build`` (loss,
+- ``train``: the jitted step ``run.step`` of ``ldc_jax.train.run.build`` (loss,
   gradients, optax update, non-finite guard; state donated) on the state of
   ``train_lib.initial_state`` and a synthetic batch (``rgb`` (N, H, W, 3) and
   ``gray`` (N, H, W, 1) in [0, 1], ``sparse`` and ``gt`` (N, H, W, 1) metres)
   placed with ``sharding.global_batch``. Compile time is ``lower`` plus
   ``compile``; step times (median, min) are of ``--runs`` calls after one
   warm-up, each ended by ``block_until_ready``, threading the donated state.
-- ``infer``: ``run["predict"]`` (eval-mode forward, the eval loop's function)
+- ``infer``: ``run.predict`` (eval-mode forward, the eval loop's function)
   under ``jax.jit``, the same way, on freshly initialised variables.
 - ``ceiling``: the best GFLOP/s of a square ``jnp.dot`` (``--ceiling-size``;
   4096 on CPU, 8192 on GPU), float32 (and bfloat16 on GPU), as the attainable
@@ -109,8 +109,9 @@ import numpy as np  # noqa: E402
 
 from benchmarks.common import GIB, cpu_description, cpu_words, peak_rss_gib, time_calls  # noqa: E402
 from benchmarks.model_forward import make_batch  # noqa: E402
-from ldc_jax.host_memory import trim_host_heap  # noqa: E402
+from ldc_jax.models import functional
 from ldc_jax.models.ldcnet import PRESETS, LDCNetConfig  # noqa: E402
+from ldc_jax.train.host_memory import trim_host_heap  # noqa: E402
 
 DEFAULT_CONFIG = ROOT / "configs" / "default.py"
 MODES = ("train", "infer", "ceiling")
@@ -290,7 +291,7 @@ def plain_equivalent(config: Any) -> Any | None:
 def nominal_flops(config: Any, lower: Callable[[dict[str, Any]], Any]) -> float | None:
     """FLOPs of ``lower(run)`` (a lowered program) for ``plain_equivalent(config)``; ``None``
     when the config needs none."""
-    from ldc_jax import train_lib
+    from ldc_jax.train import run as train_lib
 
     plain = plain_equivalent(config)
     if plain is None:
@@ -342,10 +343,11 @@ def _setting(config: Any) -> dict[str, Any]:
 
 def measure_train(config: Any, runs: int, trim: bool = True) -> dict[str, Any]:
     """Compile and time the real train step; see the module docstring."""
-    from ldc_jax import sharding, train_lib
+    from ldc_jax import sharding
+    from ldc_jax.train import run as train_lib
 
     run = train_lib.build(config)
-    mesh = run["mesh"]
+    mesh = run.mesh
     s = _setting(config)
     state = train_lib.initial_state(config, run)
     batch = synthetic_batch(mesh, s["batch"], s["height"], s["width"], config.seed)
@@ -354,7 +356,7 @@ def measure_train(config: Any, runs: int, trim: bool = True) -> dict[str, Any]:
     rss_built = peak_rss_gib()
 
     log(f"train: compiling the step for batch {s['batch']} x {s['height']} x {s['width']}")
-    lowered, compiled, result = compile_timed(run["step"], (state, batch, rng))
+    lowered, compiled, result = compile_timed(run.step, (state, batch, rng))
     rss_compiled = peak_rss_gib()
     log(f"train: compiled in {result['compile_s']:.1f} s; warm-up and {runs} timed steps")
     nominal = nominal_flops(config, lambda plain: plain["step"].lower(state, batch, rng))
@@ -389,21 +391,20 @@ def measure_train(config: Any, runs: int, trim: bool = True) -> dict[str, Any]:
 
 
 def measure_infer(config: Any, runs: int) -> dict[str, Any]:
-    """Compile and time the jitted eval forward (``run["predict"]``) on fresh variables."""
+    """Compile and time the jitted eval forward (``run.predict``) on fresh variables."""
     from ldc_jax import sharding
-    from ldc_jax import train_lib
-    from ldc_jax import train_step as ts
+    from ldc_jax.train import run as train_lib
 
     run = train_lib.build(config)
-    mesh = run["mesh"]
+    mesh = run.mesh
     rep, bat = sharding.replicated(mesh), sharding.batch_sharding(mesh)
     s = _setting(config)
-    params, batch_stats = ts.init_variables(run["model_config"], config.seed, out_shardings=rep)
+    params, batch_stats = functional.init_variables(run.model_config, config.seed, out_shardings=rep)
     batch = synthetic_batch(mesh, s["batch"], s["height"], s["width"], config.seed, with_gt=False)
     jax.block_until_ready((params, batch_stats, batch))
     rss_built = peak_rss_gib()
 
-    predict = jax.jit(run["predict"], in_shardings=(rep, rep, bat))
+    predict = jax.jit(run.predict, in_shardings=(rep, rep, bat))
     args = (params, batch_stats, batch)
     log(f"infer: compiling the forward for batch {s['batch']} x {s['height']} x {s['width']}")
     lowered, compiled, result = compile_timed(predict, args)

@@ -80,7 +80,7 @@ def get_config() -> ml_collections.ConfigDict:
     # which segments remat recomputes: "*" (all 22), fnmatch patterns over
     # ldc_jax.models.ldcnet.REMAT_SEGMENTS, or "level<=1/N" (the 1/1 .. 1/N ones)
     c.train.remat_segments = "*"
-    # XLA options for the train step's jit, "name=value,...": ldc_jax/xla_options.py
+    # XLA options for the train step's jit, "name=value,...": ldc_jax/train/compiler.py
     c.train.compiler_options = ""
     c.train.debug_exit_after = 0  # tests: hard exit after saving this step
 

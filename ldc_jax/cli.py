@@ -20,6 +20,8 @@ from typing import NoReturn
 from absl import flags
 from ml_collections import config_flags
 
+from ldc_jax.data.image_io import DataError
+
 
 def config_override_error(error: BaseException, argv: Sequence[str]) -> str:
     """The one-line message for an override that names no field of the config.
@@ -54,7 +56,8 @@ def _config_file(argv: Sequence[str]) -> str | None:
     return None
 
 
-def _exit_with(program: str, message: str, status: int = 2) -> NoReturn:
+def exit_with(program: str, message: str, status: int = 2) -> NoReturn:
+    """Print ``PROGRAM: error: MESSAGE`` to stderr and exit with ``status``."""
     print(f"{program}: error: {message}", file=sys.stderr)
     sys.exit(status)
 
@@ -63,12 +66,10 @@ def _exit_with(program: str, message: str, status: int = 2) -> NoReturn:
 def input_errors_in_one_line(program: str) -> Iterator[None]:
     """Inside, a ``DataError`` (unreadable or inconsistent data) or a missing file ends the
     program with its message on one line and exit status 1; other errors keep their traceback."""
-    from ldc_jax.data.depth_io import DataError
-
     try:
         yield
     except (DataError, FileNotFoundError) as e:
-        _exit_with(program, str(e), status=1)
+        exit_with(program, str(e), status=1)
 
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -89,7 +90,7 @@ def define_config_file(name: str, default: str, help_string: str, **kwargs) -> f
         return config_flags.DEFINE_config_file(name, default, help_string, **kwargs)
     except (KeyError, AttributeError) as e:
         argv = kwargs.get("sys_argv") or sys.argv
-        _exit_with(Path(argv[0]).name, f"{config_override_error(e, argv)}; the fields are those of {default}")
+        exit_with(Path(argv[0]).name, f"{config_override_error(e, argv)}; the fields are those of {default}")
 
 
 def parse_flags(argv: list[str], flag_values: flags.FlagValues = flags.FLAGS) -> list[str]:
@@ -111,12 +112,13 @@ def parse_flags(argv: list[str], flag_values: flags.FlagValues = flags.FLAGS) ->
         message = f"{e} (--helpfull lists the flags)"
     except (KeyError, AttributeError) as e:  # ml_collections: an override of a field that is not there
         if isinstance(e, AttributeError) and "get_config" in str(e):
-            _exit_with(program, f"--config={_config_file(argv) or '(default)'}: the file defines no get_config()")
+            exit_with(program, f"--config={_config_file(argv) or '(default)'}: the file defines no get_config()")
         message = config_override_error(e, argv)
         config_file = _config_file(argv)  # without --config, define_config_file has already reported it
         if config_file:
             message += f"; the fields are those of {config_file}"
-    _exit_with(program, message)
+    exit_with(program, message)
 
 
-__all__ = ["config_override_error", "define_config_file", "input_errors_in_one_line", "last_line", "parse_flags"]
+__all__ = ["config_override_error", "define_config_file", "exit_with", "input_errors_in_one_line", "last_line",
+           "parse_flags"]

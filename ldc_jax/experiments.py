@@ -10,7 +10,7 @@ fields it sets over the base config's ``model``: the component ablation
 and the recurrent-step ablation (on RICD-ii). Rows with the same model in
 different suites (LDCNet-ii = RICD-ii = step-3) are trained once.
 
-Each run is ``train_lib.train_and_evaluate`` in ``WORKDIR/runs/<model>/seed<k>``,
+Each run is ``train_run.train_and_evaluate`` in ``WORKDIR/runs/<model>/seed<k>``,
 so an interrupted sweep resumes where it stopped (a finished run, one with
 ``eval/metrics.json``, is not retrained). Afterwards the runner writes
 
@@ -37,7 +37,14 @@ from typing import Any
 
 import numpy as np
 
-from ldc_jax.models.ldcnet import PRESETS
+from ldc_jax.cli import define_config_file, parse_flags
+from ldc_jax.data.sources import make_source
+from ldc_jax.evaluate import loop as eval_loop
+from ldc_jax.evaluate import run as eval_run
+from ldc_jax.models.functional import abstract_model
+from ldc_jax.models.ldcnet import PRESETS, count_params
+from ldc_jax.train import run as train_run
+from ldc_jax.train.run import model_config
 
 # label -> model fields over the base config; RICD rows are LDCNet-i with RICD (= the ricd_* presets).
 SUITES: dict[str, list[tuple[str, dict[str, Any]]]] = {
@@ -141,10 +148,6 @@ def _exported_step(run_dir: Path) -> int | None:
 
 
 def _count_params(config: Any) -> int:
-    from ldc_jax.models.ldcnet import count_params
-    from ldc_jax.train_lib import model_config
-    from ldc_jax.train_step import abstract_model
-
     return count_params(abstract_model(model_config(config)))
 
 
@@ -234,9 +237,6 @@ def plot(summary: dict[str, Any], baselines: dict[str, dict], out_png: Path) -> 
 
 def run_experiments(config: Any, workdir: str | Path, *, log=print) -> dict[str, Any]:
     """Train every (row, seed) not yet finished, then write ablation.md/.json/.png. Returns the summary."""
-    from ldc_jax import eval_lib, eval_run, train_lib
-    from ldc_jax.data.sources import make_source
-
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     exp = config.experiment
@@ -264,8 +264,8 @@ def run_experiments(config: Any, workdir: str | Path, *, log=print) -> dict[str,
         else:
             log(f"[{n}/{len(jobs)}] {row.label} seed {seed} -> {run_dir}")
             try:
-                train_lib.train_and_evaluate(cfg, run_dir)
-            except (train_lib.TrainingStopped, ValueError, FloatingPointError) as e:
+                train_run.train_and_evaluate(cfg, run_dir)
+            except (train_run.TrainingStopped, ValueError, FloatingPointError) as e:
                 # One diverged row must not cost the sweep: note it, leave it out of the table.
                 failures.append(f"{row.label} seed {seed}: {e}")
                 log(f"    FAILED: {e}")
@@ -284,7 +284,7 @@ def run_experiments(config: Any, workdir: str | Path, *, log=print) -> dict[str,
             baselines = json.loads(bl_path.read_text())
         else:
             source = make_source(config.data, "test", seed=config.seed)
-            baselines = eval_lib._json_safe(eval_run.evaluate_baselines(config, source))
+            baselines = eval_loop._json_safe(eval_run.evaluate_baselines(config, source))
             bl_path.write_text(json.dumps(baselines, indent=2))
 
     summary = summarise(rows, seeds, runs_dir, params, total_steps)
@@ -315,8 +315,6 @@ def main(argv: Sequence[str]) -> None:
 
 if __name__ == "__main__":
     from absl import app, flags
-
-    from ldc_jax.cli import define_config_file, parse_flags
 
     _CONFIG = define_config_file(
         "config", "configs/experiments/ablation_cpu.py", "experiment config file", lock_config=True)

@@ -74,6 +74,6 @@ _SLOW_FILES_FIRST = (
 )
 
 
-def pytest_collection_modifyitems(session, config, items):
+def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(_SLOW_FILES_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: order within files kept

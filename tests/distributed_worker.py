@@ -42,31 +42,32 @@ def main() -> None:
     sys.path.insert(0, os.getcwd())
     from configs import tiny
     from ldc_jax import sharding
-    from ldc_jax import train_step as ts
     from ldc_jax.data.pipeline import TrainAugment, train_dataset
-    from ldc_jax.train_checkpoint import TrainCheckpointer
-    from ldc_jax.train_lib import build, initial_state
+    from ldc_jax.models import functional
+    from ldc_jax.train import step as ts
+    from ldc_jax.train.checkpoint import TrainCheckpointer
+    from ldc_jax.train.run import build, initial_state
 
     config = tiny.get_config()
     config.train.batch_size = 4
     config.train.remat = bool(a.remat)
     config.train.remat_impl = a.remat or "tied"
     run = build(config)
-    mesh = run["mesh"]
+    mesh = run.mesh
     state = initial_state(config, run)
     if a.restore:
         _, state = TrainCheckpointer(a.restore).restore(state, None)
     if a.mode == "shard_map":
-        graphdef, _, _ = ts.split_model(ts.abstract_model(run["model_config"]), train=True, axis_name=sharding.DATA_AXIS)
+        graphdef, _, _ = functional.split_model(functional.abstract_model(run.model_config), train=True, axis_name=sharding.DATA_AXIS)
         per_device = ts.make_train_step(
-            graphdef, run["tx"], config.loss, schedule=run["schedule"], axis_name=sharding.DATA_AXIS,
+            graphdef, run.tx, config.loss, schedule=run.schedule, axis_name=sharding.DATA_AXIS,
             remat=config.train.remat, remat_impl=config.train.remat_impl,
         )
         step = jax.jit(jax.shard_map(per_device, mesh=mesh, in_specs=(P(), P(sharding.DATA_AXIS), P()), out_specs=(P(), P())))
     else:
-        step = run["step"]
+        step = run.step
     # The same global batches whatever the device or process count: each process takes its rows.
-    ds = train_dataset(run["train_source"], batch_size=4, augment=TrainAugment(32, 64), seed=0, shard_index=0, shard_count=1)
+    ds = train_dataset(run.train_source, batch_size=4, augment=TrainAugment(32, 64), seed=0, shard_index=0, shard_count=1)
     losses, grad_norms = [], []
     for i in range(a.steps):
         full = ds[i]

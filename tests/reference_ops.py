@@ -7,6 +7,7 @@ arithmetic in float64.
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 
 OFFSETS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
@@ -127,3 +128,34 @@ def assert_close(got, want, tol: float, what: str) -> None:
     assert got.dtype == want.dtype, (what, got.dtype, want.dtype)
     err = max_rel(got, want)
     assert err <= tol, f"{what}: max relative error {err:.3g} > {tol:.1g}"
+
+
+def tree_norm_errors(got, want) -> tuple[float, list[float]]:
+    """Float32 gradient trees compared by norms, in float64.
+
+    Returns the error of the whole tree, ``||got - want|| / ||want||`` over all leaves
+    together, and per leaf ``||got_l - want_l|| / max(||want_l||, 1e-2 * rms)``, where
+    ``rms`` is the root mean square of the leaves' norms: a leaf whose gradient is near
+    zero by cancellation (a bias before batch norm) is judged against a typical leaf,
+    not against its own rounding noise. Element-wise or per-leaf maxima of float32
+    results summed in different orders are dominated by the smallest entries and move
+    with the CPU's vector width; norms do not.
+    """
+    a = [np.asarray(x, np.float64) for x in jax.tree.leaves(got)]
+    b = [np.asarray(x, np.float64) for x in jax.tree.leaves(want)]
+    assert len(a) == len(b), (len(a), len(b))
+    diffs = [float(np.linalg.norm((x - y).ravel())) for x, y in zip(a, b)]
+    norms = [float(np.linalg.norm(y.ravel())) for y in b]
+    whole = float(np.sqrt(sum(d * d for d in diffs)) / max(np.sqrt(sum(n * n for n in norms)), 1e-300))
+    rms = float(np.sqrt(np.mean(np.square(norms)))) if norms else 0.0
+    per_leaf = [d / max(n, 1e-2 * rms, 1e-300) for d, n in zip(diffs, norms)]
+    return whole, per_leaf
+
+
+def assert_trees_close(got, want, *, whole: float, leaf: float, what: str = "gradients") -> None:
+    """``tree_norm_errors(got, want)`` within ``whole`` for the tree and ``leaf`` for every leaf."""
+    err, per_leaf = tree_norm_errors(got, want)
+    worst = int(np.argmax(per_leaf)) if per_leaf else -1
+    assert err <= whole, f"{what}: whole-tree relative error {err:.3g} > {whole:.1g}"
+    assert not per_leaf or per_leaf[worst] <= leaf, (
+        f"{what}: leaf {worst} relative error {per_leaf[worst]:.3g} > {leaf:.1g}")

@@ -102,10 +102,10 @@ def test_entry_points_work_from_another_directory(tmp_path):
 def test_predict_names_a_missing_checkpoint_before_compiling(tmp_path):
     import numpy as np
 
-    from ldc_jax.data import depth_io
+    from ldc_jax.data import image_io
 
-    depth_io.write_rgb(tmp_path / "rgb.png", np.zeros((8, 8, 3), np.uint8))
-    depth_io.write_depth(tmp_path / "sparse.png", np.zeros((8, 8)))
+    image_io.write_rgb(tmp_path / "rgb.png", np.zeros((8, 8, 3), np.uint8))
+    image_io.write_depth(tmp_path / "sparse.png", np.zeros((8, 8)))
     line = one_line_error(["-m", "ldc_jax.predict", "--checkpoint", str(tmp_path / "nockpt"), "--image",
                            str(tmp_path / "rgb.png"), "--sparse", str(tmp_path / "sparse.png"),
                            "--output", str(tmp_path / "out.png")])
@@ -123,7 +123,7 @@ def test_convert_names_a_damaged_checkpoint(tmp_path, suffix):
     damaged.write_bytes(b"\x80\x02 this is not a checkpoint")
     line = one_line_error(["-m", "ldc_jax.convert", "--input", str(damaged), "--output", str(tmp_path / "out")])
     kind = "PyTorch checkpoint" if suffix == ".pth" else ".npz state dict"
-    assert line.startswith(f"error: {damaged}: not a readable {kind}"), line
+    assert line.startswith(f"python -m ldc_jax.convert: error: {damaged}: not a readable {kind}"), line
     assert not (tmp_path / "out").exists()
 
 

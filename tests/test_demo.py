@@ -1,10 +1,10 @@
-"""The operator demo (``python -m ldc_jax.demo``) writes its report and pictures."""
+"""The operator demo (``python -m ldc_jax.ops.pictures``) writes its report and pictures."""
 
 from __future__ import annotations
 
 import cv2
 
-from ldc_jax import demo
+from ldc_jax.ops import pictures as demo
 
 
 def test_demo_writes_report_and_pictures(tmp_path, monkeypatch):

@@ -13,8 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
-from ldc_jax.data.depth_io import DataError, read_depth, write_depth
-from ldc_jax.evaluate_predictions import evaluate_prediction_dirs, main
+from ldc_jax.data.image_io import DataError, read_depth, write_depth
+from ldc_jax.evaluate.predictions import evaluate_prediction_dirs, main
 from ldc_jax.metrics.depth import (
     METRIC_KEYS,
     DepthMetrics,
@@ -415,7 +415,7 @@ def _run_cli(pred_dir, gt_dir):
         [
             sys.executable,
             "-m",
-            "ldc_jax.evaluate_predictions",
+            "ldc_jax.evaluate.predictions",
             "--predictions",
             str(pred_dir),
             "--groundtruth",
@@ -465,7 +465,7 @@ def test_cli_bad_inputs_exit_nonzero_with_one_line(kind, tmp_path):
     assert rc == 2, (out, err)
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
-    assert lines[0].startswith("error: ") and bad_name in lines[0], lines[0]
+    assert lines[0].startswith("python -m ldc_jax.evaluate.predictions: error: ") and bad_name in lines[0], lines[0]
     # The library raises DataError naming the same file.
     with pytest.raises(DataError, match=bad_name.replace(".", r"\.")):
         evaluate_prediction_dirs(pred_dir, gt_dir)

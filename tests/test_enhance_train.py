@@ -11,8 +11,12 @@ import pytest
 from flax import nnx
 
 from configs import enhance_sci, enhance_sci_ricd
-from ldc_jax import checkpoint, enhance, enhance_compare, enhance_train
+from ldc_jax.data import image_io
 from ldc_jax.data.images import CropFlip, ImageFolderSource, crop_flip, image_dataset
+from ldc_jax.enhance import compare as enhance_compare
+from ldc_jax.enhance import inference as enhance
+from ldc_jax.enhance import train as enhance_train
+from ldc_jax.models import checkpoint
 from ldc_jax.models.enhancer import sci_enhancer
 
 
@@ -97,7 +101,7 @@ def test_two_step_training_exports_a_runnable_model(tmp_path, kind):
     assert meta["ricd"] == (kind == "sci_ricd") and meta["step"] == 2
 
     # the exported test-time network is the trained cascade's illumination estimator
-    from ldc_jax.train_checkpoint import TrainCheckpointer
+    from ldc_jax.train.checkpoint import TrainCheckpointer
 
     model = enhance.load_weights(tmp_path / "run" / "model")
     rgb = np.random.default_rng(0).random((24, 40, 3)).astype(np.float32)
@@ -105,7 +109,7 @@ def test_two_step_training_exports_a_runnable_model(tmp_path, kind):
     ref = sci_enhancer(ricd=kind == "sci_ricd", rngs=nnx.Rngs(0))
     ref.eval()
     _, p, b = nnx.split(ref, nnx.Param, nnx.BatchStat)
-    from ldc_jax import train_step as ts
+    from ldc_jax.train import step as ts
 
     state = ts.create_train_state(p, b, enhance_train.make_optimizer(config.optim))
     ckpt = TrainCheckpointer(tmp_path / "run" / "checkpoints")
@@ -159,8 +163,8 @@ def test_compare_table_and_figure(tmp_path):
     from ldc_jax.metrics import image as iq
 
     first = ident["per_image"][ex["name"]]
-    assert first["psnr"] == pytest.approx(iq.psnr(enhance.to_uint8(ex["rgb"]), ex["reference"]))
-    assert first["de"] == pytest.approx(iq.entropy(enhance.to_uint8(ex["rgb"])))
+    assert first["psnr"] == pytest.approx(iq.psnr(image_io.to_uint8(ex["rgb"]), ex["reference"]))
+    assert first["de"] == pytest.approx(iq.entropy(image_io.to_uint8(ex["rgb"])))
     assert "psnr" not in results[real]["identity (input)"]
     # doubling a dark image spreads its histogram: one more bit of entropy, up to rounding
     assert results[real]["brighten"]["de"] > results[real]["identity (input)"]["de"] + 0.5

@@ -13,11 +13,11 @@ import pytest
 from flax import nnx
 
 from configs import tiny
-from ldc_jax import checkpoint, eval_lib
-from ldc_jax import train_step as ts
-from ldc_jax.data import depth_io
-from ldc_jax.eval_run import evaluate_checkpoint
-from ldc_jax.train_lib import build, initial_state, train_and_evaluate
+from ldc_jax.data import image_io
+from ldc_jax.evaluate import loop as eval_loop
+from ldc_jax.evaluate.run import evaluate_checkpoint
+from ldc_jax.models import checkpoint, functional
+from ldc_jax.train.run import build, initial_state, train_and_evaluate
 from tests.conftest import ROOT, require_fixtures
 
 
@@ -25,13 +25,13 @@ def test_flip_tta_is_mean_of_prediction_and_flipped_prediction():
     config = tiny.get_config()
     run = build(config)
     state = initial_state(config, run)
-    graphdef, _, _ = ts.split_model(ts.abstract_model(run["model_config"]), train=False)
-    forward = jax.jit(ts.make_eval_forward(graphdef))
+    graphdef, _, _ = functional.split_model(functional.abstract_model(run.model_config), train=False)
+    forward = jax.jit(functional.make_eval_forward(graphdef))
     rng = np.random.default_rng(0)
     batch = {"rgb": jnp.asarray(rng.random((2, 32, 64, 3), np.float32)),
              "gray": jnp.asarray(rng.random((2, 32, 64, 1), np.float32)),
              "sparse": jnp.asarray(rng.random((2, 32, 64, 1), np.float32) * 10)}
-    tta = eval_lib.make_predict(forward, flip_tta=True)(state.params, state.batch_stats, batch)["depth"]
+    tta = eval_loop.make_predict(forward, flip_tta=True)(state.params, state.batch_stats, batch)["depth"]
     plain = forward(state.params, state.batch_stats, batch)["depth"]
     flipped = forward(state.params, state.batch_stats, {k: v[:, :, ::-1] for k, v in batch.items()})["depth"]
     np.testing.assert_allclose(tta, 0.5 * (plain + flipped[:, :, ::-1]), rtol=1e-5, atol=1e-5)
@@ -69,14 +69,14 @@ def test_predict_cli_on_any_image_size(tmp_path):
     subprocess.run([sys.executable, "-m", "ldc_jax.convert", "--input", str(fixture), "--output", str(ckpt)],
                    check=True, cwd=ROOT, capture_output=True, timeout=300)
     rng = np.random.default_rng(0)
-    depth_io.write_rgb(tmp_path / "rgb.png", rng.integers(0, 60, (37, 53, 3), dtype=np.uint8))
+    image_io.write_rgb(tmp_path / "rgb.png", rng.integers(0, 60, (37, 53, 3), dtype=np.uint8))
     sparse = np.where(rng.random((37, 53)) < 0.05, rng.uniform(2, 40, (37, 53)), 0.0)
-    depth_io.write_depth(tmp_path / "sparse.png", sparse)
+    image_io.write_depth(tmp_path / "sparse.png", sparse)
     proc = subprocess.run([sys.executable, "-m", "ldc_jax.predict", "--checkpoint", str(ckpt), "--image", str(tmp_path / "rgb.png"),
                            "--sparse", str(tmp_path / "sparse.png"), "--output", str(tmp_path / "dense.png")],
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert depth_io.read_depth(tmp_path / "dense.png").shape == (37, 53, 1)
+    assert image_io.read_depth(tmp_path / "dense.png").shape == (37, 53, 1)
     bad = subprocess.run([sys.executable, "-m", "ldc_jax.predict", "--checkpoint", str(ckpt), "--image", str(tmp_path / "nope.png"),
                           "--sparse", str(tmp_path / "sparse.png"), "--output", str(tmp_path / "x.png")],
                          cwd=ROOT, capture_output=True, text=True, timeout=300)
@@ -90,13 +90,13 @@ def test_evaluation_is_deterministic(tmp_path):
     run = build(config)
     state = initial_state(config, run)
     source = make_source(config.data, "test", seed=config.seed)
-    kw = dict(batch_size=3, mesh=run["mesh"], num_panels=0)  # 4 samples: the last batch is padded
+    kw = dict(batch_size=3, mesh=run.mesh, num_panels=0)  # 4 samples: the last batch is padded
     progress: list[str] = []
-    first = eval_lib.evaluate(run["predict"], state.params, state.batch_stats, source, out_dir=tmp_path / "a",
+    first = eval_loop.evaluate(run.predict, state.params, state.batch_stats, source, out_dir=tmp_path / "a",
                               log=progress.append, **kw)
     assert len(progress) == 2, progress
     assert re.fullmatch(r"eval: 1/2 batches in \d+ s \(compiling included\)", progress[0]), progress
     assert re.fullmatch(r"eval: 2/2 batches, \d+ s", progress[1]), progress  # nothing left to estimate
-    second = eval_lib.evaluate(run["predict"], state.params, state.batch_stats, source, out_dir=tmp_path / "b", **kw)
+    second = eval_loop.evaluate(run.predict, state.params, state.batch_stats, source, out_dir=tmp_path / "b", **kw)
     assert first["per_image"] == second["per_image"] and len(first["per_image"]) == 4
     assert (tmp_path / "a" / "metrics.json").read_text() == (tmp_path / "b" / "metrics.json").read_text()

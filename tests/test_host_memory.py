@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ldc_jax.host_memory import _libc, trim_host_heap
-from ldc_jax.train_loop import compile_step
+from ldc_jax.train.host_memory import _libc, trim_host_heap
+from ldc_jax.train.loop import compile_step
 
 
 def _rss_mib() -> float:

@@ -118,9 +118,8 @@ def test_predict_batch_and_class_match_single_calls():
 
 
 def _kitti_frames():
+    from ldc_jax.data.image_io import read_depth
     from tests.conftest import require_fixtures
-
-    from ldc_jax.data.depth_io import read_depth
 
     folder = require_fixtures("kitti_demo", "depth")
     files = sorted(folder.glob("*.png"))

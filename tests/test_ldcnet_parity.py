@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 from flax import nnx
 
-from ldc_jax import checkpoint, convert, losses
+from ldc_jax import losses
+from ldc_jax.models import checkpoint, convert
 from tests.conftest import require_fixtures
 
 GRADS = {

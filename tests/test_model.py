@@ -10,7 +10,6 @@ the jitted forward and gradient functions are shared at module level.
 
 from __future__ import annotations
 
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,6 +21,7 @@ from ldc_jax.models import layers
 from ldc_jax.models.fusion import IAICDFusion, IlluminationGates, PositionAttention
 from ldc_jax.models.ldcnet import PRESETS, LDCNet, LDCNetConfig, count_params, preset
 from ldc_jax.models.summary import TOTAL, abstract_model, format_table, param_table
+from tests.reference_ops import assert_trees_close
 
 OFFICIAL_PARAMS_BC16 = 22_917_190
 # RICD: conv5x5 1->1 (26) + conv3x3 1->1 (10) + two PReLU slopes + final conv3x3 2->1 (19).
@@ -305,9 +305,8 @@ def test_fast_weight_gradient_convs_give_the_same_loss_and_gradients():
     np.testing.assert_allclose(float(loss_f), float(loss_p), rtol=1e-6)
     gp, gf = flat(grads_p), flat(grads_f)
     assert gp.keys() == gf.keys()
-    for k in gp:
-        scale = np.abs(gp[k]).max() + 1e-12
-        np.testing.assert_allclose(gf[k], gp[k], rtol=0, atol=2e-4 * scale, err_msg=str(k))
+    # float32 sums in another order: compared by norms, not element by element
+    assert_trees_close([gf[k] for k in gp], [gp[k] for k in gp], whole=1e-5, leaf=1e-4)
 
 
 # --------------------------------------------------------------------------- gradients

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from ldc_jax.data import lidar, readers, synthetic
-from ldc_jax.data.depth_io import (
+from ldc_jax.data.image_io import (
     DataError,
     check_example,
     gray_of,

@@ -13,8 +13,10 @@ from flax import nnx
 from jax import lax
 
 from ldc_jax import losses
+from ldc_jax.models import functional
 from ldc_jax.models.ldcnet import REMAT_SEGMENTS, LDCNet, LDCNetConfig, select_remat_segments
 from ldc_jax.models.remat import tied_remat, tied_remat_call
+from tests.reference_ops import assert_trees_close
 
 
 def _layer(params: dict, x: jax.Array) -> jax.Array:
@@ -148,8 +150,8 @@ def test_ldcnet_remat_keeps_fewer_activations_same_gradients_and_stats(plain_ldc
     # Inside the 22 segments (ResLayers, decoder steps, fusions) nothing is kept
     # but their inputs: well under half of what plain autodiff keeps.
     assert kept < 0.5 * kept_plain, (kept, kept_plain)
-    for a, b in zip(jax.tree.leaves(grads_plain), jax.tree.leaves(grads)):
-        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-4, atol=1e-6)
+    # float32 gradients summed in another order: compared by norms (reference_ops.tree_norm_errors)
+    assert_trees_close(grads, grads_plain, whole=1e-5, leaf=1e-4)
     for a, b in zip(jax.tree.leaves(stats_plain), jax.tree.leaves(stats)):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-7)
 
@@ -165,9 +167,9 @@ def test_ldcnet_rejects_an_unknown_remat():
 def test_train_step_rejects_an_unknown_remat_impl():
     import optax
 
-    from ldc_jax import train_step as ts
+    from ldc_jax.train import step as ts
 
-    graphdef, _, _ = ts.split_model(ts.abstract_model(LDCNetConfig(bc=2)), train=True)
+    graphdef, _, _ = functional.split_model(functional.abstract_model(LDCNetConfig(bc=2)), train=True)
     with pytest.raises(ValueError, match="remat_impl"):
         ts.make_train_step(graphdef, optax.sgd(0.1), None, remat=True, remat_impl="offload")
 
@@ -204,16 +206,15 @@ def test_ldcnet_recomputes_only_the_chosen_segments(plain_ldcnet):
     assert kept_all < kept_full_res < kept_plain, (kept_all, kept_full_res, kept_plain)
     # The five full-resolution segments hold more activations than the twelve at 1/4 and coarser.
     assert kept_full_res < kept_deep, (kept_full_res, kept_deep)
-    for a, b in zip(jax.tree.leaves(grads_plain), jax.tree.leaves(grads)):
-        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-4, atol=1e-6)
+    assert_trees_close(grads, grads_plain, whole=1e-5, leaf=1e-4)
 
 
 def test_train_step_rejects_a_remat_segment_pattern_that_matches_nothing():
     import optax
 
-    from ldc_jax import train_step as ts
+    from ldc_jax.train import step as ts
 
-    graphdef, _, _ = ts.split_model(ts.abstract_model(LDCNetConfig(bc=2)), train=True)
+    graphdef, _, _ = functional.split_model(functional.abstract_model(LDCNetConfig(bc=2)), train=True)
     with pytest.raises(ValueError, match="fusions.0"):
         ts.make_train_step(graphdef, optax.sgd(0.1), None, remat=True, remat_segments="fusions.0")
 
@@ -223,8 +224,8 @@ def test_train_step_recomputes_the_segments_it_is_given(spec, count, monkeypatch
     """Tracing the train step (no compilation) calls the tied recomputation once per chosen segment."""
     import optax
 
-    from ldc_jax import train_step as ts
     from ldc_jax.models import ldcnet
+    from ldc_jax.train import step as ts
 
     calls = []
 
@@ -234,9 +235,9 @@ def test_train_step_recomputes_the_segments_it_is_given(spec, count, monkeypatch
 
     monkeypatch.setattr(ldcnet, "tied_remat_call", counting)
     cfg = LDCNetConfig(bc=2)
-    graphdef, _, _ = ts.split_model(ts.abstract_model(cfg), train=True)
+    graphdef, _, _ = functional.split_model(functional.abstract_model(cfg), train=True)
     tx = optax.sgd(0.1)
-    state = ts.create_train_state(*ts.init_variables(cfg, 0), tx)
+    state = ts.create_train_state(*functional.init_variables(cfg, 0), tx)
     batch = {k: jnp.zeros((1, 32, 64, c), jnp.float32) for k, c in (("rgb", 3), ("gray", 1), ("sparse", 1), ("gt", 1))}
     loss_cfg = ml_collections.ConfigDict(dict(reduction="valid", alpha=0.15, beta=0.3, ycbcr_mode="true"))
     step = ts.make_train_step(graphdef, tx, loss_cfg, remat=True, remat_impl="tied", remat_segments=spec)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ldc_jax.data.depth_io import DataError, write_depth, write_rgb
+from ldc_jax.data.image_io import DataError, write_depth, write_rgb
 from ldc_jax.data.readers import RobotCarNightDC, open_dataset
 
 STAMPS = ["1418755543145271", "1418755543207761", "1418757102496195"]

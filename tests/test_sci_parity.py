@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 import pytest
 
-from ldc_jax import enhance
+from ldc_jax.data import image_io
+from ldc_jax.enhance import inference as enhance
 from ldc_jax.metrics.image import psnr
 from tests.conftest import ROOT, require_fixtures
 
@@ -44,7 +45,7 @@ def sci_dir() -> Path:
 
 @pytest.fixture(scope="module")
 def model(sci_dir):
-    from ldc_jax.convert import load_released_sci
+    from ldc_jax.models.convert import load_released_sci
 
     return load_released_sci(sci_dir.parent / "medium.pt")
 
@@ -62,14 +63,14 @@ def enhanced_dir(sci_dir, tmp_path_factory) -> tuple[Path, Path, list[Path]]:
 
 @pytest.fixture(scope="module")
 def state_dict(sci_dir) -> dict[str, np.ndarray]:
-    from ldc_jax.convert import read_state_dict
+    from ldc_jax.models.convert import read_state_dict
 
     return read_state_dict(sci_dir.parent / "medium.pt")
 
 
 def test_run_matches_sci_results(sci_dir, enhanced_dir):
     src, out, written = enhanced_dir
-    inputs = enhance.list_images(src)
+    inputs = image_io.list_images(src)
     assert len(inputs) == 10
     assert written == [
         p for i in inputs for p in (out / f"{i.stem}.png", out / f"{i.stem}_illumination.png")
@@ -99,8 +100,8 @@ def test_run_matches_sci_results(sci_dir, enhanced_dir):
 
 def test_illumination_range_and_maps(model, enhanced_dir):
     src, out, _ = enhanced_dir
-    for path in enhance.list_images(src):
-        rgb = enhance.read_rgb(path)
+    for path in image_io.list_images(src):
+        rgb = image_io.to_float(image_io.read_rgb(path))
         assert rgb.dtype == np.float32 and rgb.ndim == 3 and rgb.shape[2] == 3
         assert 0.0 <= rgb.min() and rgb.max() <= 1.0
         illu, enhanced = enhance.enhance_image(model, rgb)
@@ -111,14 +112,14 @@ def test_illumination_range_and_maps(model, enhanced_dir):
         # SCI's illumination is sigmoid(.) + x clamped, so it never lies below the image.
         np.testing.assert_array_less(rgb - 1e-6, illu)
         written = _read_expected(out / f"{path.stem}_illumination.png")
-        np.testing.assert_array_equal(written, enhance.to_uint8(illu))
+        np.testing.assert_array_equal(written, image_io.to_uint8(illu))
 
 
 def test_to_uint8_truncates():
     x = np.array([0.0, 0.999, 1.0 / 255.0, 0.5, 1.5, -0.2, 254.9 / 255.0], np.float32)
     expected = np.clip(x * np.float32(255), 0, 255).astype(np.uint8)
-    np.testing.assert_array_equal(enhance.to_uint8(x), expected)
-    assert enhance.to_uint8(np.float32(0.999)) == 254  # rounding would give 255
+    np.testing.assert_array_equal(image_io.to_uint8(x), expected)
+    assert image_io.to_uint8(np.float32(0.999)) == 254  # rounding would give 255
 
 
 def _save_npz(path: Path, sd: dict[str, np.ndarray]) -> Path:
@@ -127,7 +128,7 @@ def _save_npz(path: Path, sd: dict[str, np.ndarray]) -> Path:
 
 
 def test_load_released_sci_rejects_bad_state_dicts(state_dict, tmp_path):
-    from ldc_jax.convert import ConversionError, load_released_sci
+    from ldc_jax.models.convert import ConversionError, load_released_sci
 
     extra = dict(state_dict)
     extra["enhance.extra_conv.0.weight"] = np.zeros((3, 3, 3, 3), np.float32)
@@ -195,14 +196,14 @@ def test_cli_errors(tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
     (empty / "notes.txt").write_text("not an image")
-    with pytest.raises(enhance.EnhanceError, match=str(empty)):
-        enhance.list_images(empty)
+    with pytest.raises(image_io.DataError, match=str(empty)):
+        image_io.list_images(empty)
 
     bad = tmp_path / "bad"
     bad.mkdir()
     (bad / "broken.png").write_bytes(b"not a png")
-    with pytest.raises(enhance.EnhanceError, match="broken.png"):
-        enhance.read_rgb(bad / "broken.png")
+    with pytest.raises(image_io.DataError, match="broken.png"):
+        image_io.read_rgb(bad / "broken.png")
 
     res = _cli("train", "--config", "configs/enhance_sci.py")
     assert res.returncode == 2

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ldc_jax.data import synthetic as S
-from ldc_jax.data.depth_io import DataError, check_example, gray_of, read_depth, read_rgb
+from ldc_jax.data.image_io import DataError, check_example, gray_of, read_depth, read_rgb
 
 SMALL = S.SyntheticNightConfig.for_size(64, 96)
 FULL = S.SyntheticNightConfig()

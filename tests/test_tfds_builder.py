@@ -11,7 +11,7 @@ import pytest
 tfds = pytest.importorskip("tensorflow_datasets")
 
 from ldc_jax.data import pipeline, synthetic, tfds_builder  # noqa: E402
-from ldc_jax.data.depth_io import DataError, write_depth, write_rgb  # noqa: E402
+from ldc_jax.data.image_io import DataError, write_depth, write_rgb  # noqa: E402
 from ldc_jax.data.readers import open_dataset  # noqa: E402
 
 H, W, N = 64, 96, 4

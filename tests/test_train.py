@@ -15,10 +15,12 @@ import numpy as np
 import pytest
 
 from configs import tiny
-from ldc_jax import checkpoint, sharding
-from ldc_jax import train_step as ts
-from ldc_jax.train_lib import TrainingStopped, build, initial_state, train_and_evaluate
+from ldc_jax import sharding
+from ldc_jax.models import checkpoint
+from ldc_jax.train import step as ts
+from ldc_jax.train.run import TrainingStopped, build, initial_state, train_and_evaluate
 from tests.conftest import run_python
+
 
 def _losses(workdir) -> dict[int, float]:
     rows = [json.loads(line) for line in (workdir / "metrics.jsonl").read_text().splitlines()]
@@ -62,7 +64,7 @@ def test_non_finite_updates_are_skipped_and_counted():
         "sparse": np.zeros((2, 32, 64, 1), np.float32), "gt": np.full((2, 32, 64, 1), np.inf, np.float32),
     }
     for expected in (1, 2):
-        state, metrics = run["step"](state, sharding.global_batch(run["mesh"], bad), jax.random.key(0))
+        state, metrics = run.step(state, sharding.global_batch(run.mesh, bad), jax.random.key(0))
         assert float(metrics["finite"]) == 0.0
         assert int(state.skipped) == expected and int(state.skipped_total) == expected
     after = jax.device_get(state.params)
@@ -71,7 +73,7 @@ def test_non_finite_updates_are_skipped_and_counted():
 
 
 def test_training_stops_after_k_consecutive_skips(tmp_path, monkeypatch):
-    import ldc_jax.train_lib as train_lib
+    import ldc_jax.train.run as train_lib
 
     original = train_lib.make_source
 
@@ -161,7 +163,7 @@ def test_build_passes_the_remat_settings_to_the_step(monkeypatch):
         run = build(config)
         state = initial_state(config, run)
         calls.clear()
-        jax.make_jaxpr(run["step"])(state, sharding.global_batch(run["mesh"], batch), jax.random.key(0))
+        jax.make_jaxpr(run.step)(state, sharding.global_batch(run.mesh, batch), jax.random.key(0))
         assert dict(calls) == want, (remat, impl, segments)
 
 

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import pytest
 
 from configs import tiny
-from ldc_jax import train_lib
-from ldc_jax.xla_options import parse_compiler_options
+from ldc_jax.train import run as train_lib
+from ldc_jax.train.compiler import parse_compiler_options
 
 
 def test_parse_compiler_options_types_and_blanks():
@@ -54,7 +54,7 @@ def test_compiler_options_reach_the_train_step():
     config = tiny.get_config()
     config.train.compiler_options = "xla_cpu_no_such_option_for_ldc_jax=1"
     run = train_lib.build(config)
-    lowered = run["step"].lower(*_abstract_step_args(config, run))
+    lowered = run.step.lower(*_abstract_step_args(config, run))
     with pytest.raises(Exception, match="xla_cpu_no_such_option_for_ldc_jax"):
         lowered.compile()
 

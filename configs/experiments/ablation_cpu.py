@@ -8,8 +8,9 @@ row, the same number of steps for every row. All runs see the same scenes
 (``data.seed``); the seed changes the initialisation and the batch order.
 """
 
-from configs import default
 import ml_collections
+
+from configs import default
 
 
 def get_config():

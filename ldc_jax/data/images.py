@@ -16,13 +16,14 @@ import grain
 import jax
 import numpy as np
 
+from ldc_jax.data import synthetic
+from ldc_jax.data.image_io import list_images, read_rgb, to_float
+
 
 class ImageFolderSource:
     """Every PNG/JPEG/BMP file directly inside ``root`` (sorted by name), any size and mix."""
 
     def __init__(self, root: str | Path):
-        from ldc_jax.enhance import list_images
-
         self.root = Path(root)
         self.paths = list_images(self.root)
 
@@ -30,18 +31,14 @@ class ImageFolderSource:
         return len(self.paths)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        from ldc_jax.enhance import read_rgb
-
         path = self.paths[index]
-        return {"rgb": read_rgb(path), "name": path.stem}
+        return {"rgb": to_float(read_rgb(path)), "name": path.stem}
 
 
 class SyntheticNightImages:
     """The synthetic night renders (``rgb``) with their day renders (``day_rgb``) as references."""
 
     def __init__(self, num: int, seed: int, split: str, height: int, width: int):
-        from ldc_jax.data import synthetic
-
         cfg = synthetic.SyntheticNightConfig(height=height, width=width)
         self.source = synthetic.SyntheticNightSource(num, seed, split, cfg)
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ldc_jax.data.depth_io import DataError
+from ldc_jax.data.image_io import DataError
 
 
 def _points(points) -> np.ndarray:

@@ -18,7 +18,7 @@ import grain
 import jax
 import numpy as np
 
-from ldc_jax.data.depth_io import gray_of
+from ldc_jax.data.image_io import gray_of
 
 # The released Jitter: PCA lighting noise with ImageNet's eigenvectors (0..255 scale).
 _PCA_EIGVAL = np.array([0.2175, 0.0188, 0.0045], np.float32)

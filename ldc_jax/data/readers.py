@@ -4,7 +4,7 @@ Every reader is a picklable object with ``__len__`` and ``__getitem__`` (a
 grain ``RandomAccessDataSource``) whose samples are
 ``{"rgb": uint8 (H, W, 3), "gray": float32 (H, W, 1), "sparse": float32 (H, W, 1)
 metres, "gt": float32 (H, W, 1) metres, "name": str}`` (0 = no depth), the
-format of ``depth_io.check_example``. ``open_dataset(name, root, split,
+format of ``image_io.check_example``. ``open_dataset(name, root, split,
 depth_scale=...)`` builds one from a config.
 
 Layouts (``<root>`` is the folder given; depth PNGs are 16-bit, metres =
@@ -99,7 +99,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ldc_jax.data.depth_io import (
+from ldc_jax.data.image_io import (
     KITTI_DEPTH_SCALE,
     DataError,
     check_example,

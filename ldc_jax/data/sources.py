@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from ldc_jax.data import readers, synthetic
 from ldc_jax.data.pipeline import Source
 
 
@@ -17,22 +18,13 @@ def make_source(data_cfg: Any, split: str, *, seed: int = 0) -> Source:
         raise ValueError(f"split must be 'train' or 'test', got {split!r}")
     name = data_cfg.name
     if name == "synthetic":
-        from ldc_jax.data import synthetic
-
         cfg = synthetic.SyntheticNightConfig(height=data_cfg.height, width=data_cfg.width)
-        data_seed = data_cfg.get("seed", -1)
-        seed = seed if data_seed is None or data_seed < 0 else data_seed
+        seed = seed if data_cfg.seed < 0 else data_cfg.seed
         num = data_cfg.train_size if split == "train" else data_cfg.test_size
         return synthetic.SyntheticNightSource(num, seed, split, cfg)
     if name == "tfds":  # packed by python -m ldc_jax.data.tfds_builder; root = its --out
-        from ldc_jax.data.tfds_builder import open_tfds
+        # Imported here, not at the top: tensorflow-datasets takes seconds to import.
+        from ldc_jax.data.tfds_builder import open_tfds  # noqa: PLC0415
 
-        return open_tfds(data_cfg.root, split, config_name=data_cfg.get("tfds_config", "") or "synthetic")
-    try:
-        from ldc_jax.data import readers
-    except ImportError as e:
-        raise NotImplementedError(
-            f"data.name={name!r}: the readers of published datasets are not in this build yet "
-            f"(only 'synthetic' is); see issue 5"
-        ) from e
+        return open_tfds(data_cfg.root, split, config_name=data_cfg.tfds_config or "synthetic")
     return readers.open_dataset(name, data_cfg.root, split, depth_scale=data_cfg.depth_scale)

@@ -1,4 +1,4 @@
-"""Pack a dataset reader's splits into ArrayRecord with TFDS, and read them back (issue 5).
+"""Pack a dataset reader's splits into ArrayRecord with TFDS, and read them back.
 
 ``build_tfds(name, root, split, out_dir, ...)`` writes the split(s) of any
 reader of ``ldc_jax.data.readers`` (``open_dataset``) or of the synthetic
@@ -14,7 +14,7 @@ features
 
 ``gray`` is not stored: ``open_tfds(out_dir, split, config_name=...)`` opens
 the split through ``tfds.data_source`` and returns a random-access source of
-the common format (``gray`` recomputed with ``depth_io.gray_of``), which
+the common format (``gray`` recomputed with ``image_io.gray_of``), which
 ``ldc_jax.data.pipeline.train_dataset`` / ``eval_batches`` take as is.
 Examples keep the reader's order (``disable_shuffling``). The synthetic
 scenes' ``day_rgb`` is not stored.
@@ -59,7 +59,9 @@ except ImportError as e:  # pragma: no cover - depends on the environment
         "pip install 'tensorflow-datasets>=4.9.10,<4.10'"
     ) from e
 
-from ldc_jax.data.depth_io import DataError, check_example, gray_of
+from ldc_jax.data import synthetic
+from ldc_jax.data.image_io import DataError, check_example, gray_of
+from ldc_jax.data.readers import open_dataset
 
 DATASET_NAME = "ldc_depth"  # the builder's TFDS name (snake case of LdcDepth)
 VERSION = "1.0.0"
@@ -178,14 +180,10 @@ def source_for(name: str, root: str | Path | None, split: str, *, depth_scale: f
                **options):
     """The random-access source of ``split``: a reader (``open_dataset``) or synthetic scenes."""
     if name == "synthetic":
-        from ldc_jax.data import synthetic
-
         base = synthetic.SyntheticNightConfig()
         cfg = synthetic.SyntheticNightConfig(height=height or base.height,
                                              width=width or base.width)
         return synthetic.SyntheticNightSource(num, seed, split, cfg)
-    from ldc_jax.data.readers import open_dataset
-
     if root is None:
         raise ValueError(f"dataset {name!r} needs a root folder")
     return open_dataset(name, root, split, depth_scale=depth_scale, **options)
@@ -341,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
                             num=args.num, seed=args.seed, height=args.height, width=args.width,
                             overwrite=args.overwrite, **options)
     except (DataError, FileExistsError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"{ap.prog}: error: {e}", file=sys.stderr)
         return 1
     config = args.config_name or args.name
     for split in args.split or ["train"]:

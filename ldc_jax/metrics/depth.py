@@ -325,7 +325,7 @@ class DepthMetrics:
         bins; ``(10, 30, 80)`` gives ``[0, 10)``, ``[10, 30)``, ``[30, 80)`` and
         ``[80, inf)``, so the bins partition the valid pixels.
 
-    Luma is the released loader's grey image (``depth_io.gray_of``: OpenCV
+    Luma is the released loader's grey image (``image_io.gray_of``: OpenCV
     RGB->GRAY of the 8-bit image / 255); uint8 luma is divided by 255.
     """
 

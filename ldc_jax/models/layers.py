@@ -197,8 +197,8 @@ class BatchNorm(nnx.Module):
         m = self.momentum
         # Cast back: the running statistics keep their dtype whatever x's (float64 tests).
         # set_value, not `stat[...] = `: flax's indexed assignment asks traced values for
-        # their sharding, and each refusal builds a long error message: over the model's
-        # 200 statistics that was a third of the train step's tracing (benchmarks/trace_time.py).
+        # their sharding, and each refusal builds a long error message, which over the
+        # model's 200 statistics slows tracing the train step (benchmarks/trace_time.py).
         old_mean, old_var = self.mean[...], self.var[...]
         self.mean.set_value(((1 - m) * old_mean + m * jax.lax.stop_gradient(mean)).astype(old_mean.dtype))
         self.var.set_value(((1 - m) * old_var + m * jax.lax.stop_gradient(unbiased)).astype(old_var.dtype))

@@ -85,7 +85,7 @@ def _parse_value(text: str) -> Any:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m ldc_jax.models.summary", description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="official", choices=sorted(PRESETS))
     parser.add_argument("--bc", type=int, default=16)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="any other config field")

@@ -2,8 +2,8 @@
 the position attention's spatial sums (NHWC activations, HWIO kernels)."""
 
 from ldc_jax.ops.batch_norm import batch_norm_train
-from ldc_jax.ops.centre import NEIGHBOUR_OFFSETS, iaicd, neighbour_centre, normalise_affinity
 from ldc_jax.ops.conv import cdc, conv2d, conv_transpose2d, pointwise_conv, ricd_step, window_sum
+from ldc_jax.ops.iaicd import NEIGHBOUR_OFFSETS, iaicd, neighbour_centre, normalise_affinity
 from ldc_jax.ops.pooling import row_column_product, sum_over_height, sum_over_width
 
 __all__ = [

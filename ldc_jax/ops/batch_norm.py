@@ -6,9 +6,8 @@ same expression the autodiff version computed; only the VJP is written out.
 Autodiff of ``mean`` / ``mean of squares`` gives a backward of several
 separate reductions and broadcasts; here the backward reads ``dy`` and ``x``
 once for both per-channel sums (one fused reduction) and once more for
-``dx``. On XLA:CPU that is 1.4x faster over LDCNet's BN layers on their own
-(``benchmarks/batch_norm.py``); inside the whole train step it lowers the
-memory (peak RSS -0.6 GiB at 320 x 640) rather than the time (``benchmarks/README.md``).
+``dx``: fewer passes over the activations, measured by ``benchmarks/batch_norm.py``
+(``benchmarks/README.md``, "Batch norm's backward").
 
 With ``axis_name`` the statistics are those of the global batch over that
 axis: synchronised batch norm. The hand-written backward is used inside

@@ -1,4 +1,4 @@
-"""Transposed convolutions whose backward pass avoids XLA:CPU's naive convolution (issue #10).
+"""Transposed convolutions whose backward pass avoids XLA:CPU's naive convolution.
 
 ``ops.conv_transpose2d`` runs PyTorch's ``ConvTranspose2d`` as a convolution of
 the stride-dilated input (``lhs_dilation``) with the flipped kernel. Its
@@ -7,8 +7,8 @@ forward pass and input gradient are fast, but the kernel gradient that
 rewrites it ("convolution-base-dilated") into one with window dilation *and*
 window reversal (``rhs_dilate=2x2 rhs_reversal=1x1``), a form that neither
 XNNPACK/YNNPACK nor Eigen accept on XLA:CPU, so it falls back to XLA's
-generic emitted loop nest: about 0.05 GFLOP/s here, 300-1000x slower than
-the forward convolutions. In LDCNet's two decoders (eight transposed
+generic emitted loop nest, orders of magnitude slower than the forward
+convolutions (``benchmarks/backward_profile.py``). In LDCNet's two decoders (eight transposed
 convolutions) those eight weight gradients alone are most of a train step
 (``benchmarks/backward_profile.py``).
 
@@ -162,9 +162,9 @@ def _transpose_weight_grad(x, g, kernel, stride, padding, out_dtype, method="blo
     front, evaluated at output gradient ``x``. ``method="blocked"``:
     ``conv_vjp._weight_grad``'s blocked im2col matrix products (accumulated in
     float32, float64 for float64); ``"xla"``: JAX's transpose of that ordinary
-    strided convolution (XLA:CPU's ordinary weight-gradient path, ~4x slower
-    than blocked on the decoder's shapes but still ~50x faster than the
-    reversed form).
+    strided convolution (XLA:CPU's ordinary weight-gradient path: slower than
+    blocked on the decoder's shapes, far faster than the reversed form;
+    ``benchmarks/backward_profile.py``).
     """
     kh, kw = kernel
     s, p = stride, padding

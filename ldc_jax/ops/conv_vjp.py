@@ -1,11 +1,10 @@
-"""``conv2d`` with a faster, exact weight gradient on XLA:CPU (issue #10).
+"""``conv2d`` with a faster, exact weight gradient on XLA:CPU.
 
-XLA:CPU runs a 3x3, 64-channel, 320x640 float32 convolution forward at
-roughly 150-220 GFLOP/s, but the weight gradient that ``jax.vjp`` of
-``lax.conv_general_dilated`` produces for the kernel runs at only 20-30
-GFLOP/s: XLA lowers it to a "convolution" whose window is the whole
-(Ho, Wo) output gradient, with the batch and channel axes of both operands
-transposed, and that form has no fast kernel.
+The kernel gradient that ``jax.vjp`` of ``lax.conv_general_dilated`` produces
+runs several times slower on XLA:CPU than the forward convolution: XLA lowers
+it to a "convolution" whose window is the whole (Ho, Wo) output gradient, with
+the batch and channel axes of both operands transposed, and that form has no
+fast kernel.
 
 The weight gradient is a sum of matrix products over shifted views of the
 padded input::
@@ -16,7 +15,7 @@ padded input::
 as they are and computes the weight gradient in that form. Done naively
 (one (N*Ho*Wo, C_in)^T @ (N*Ho*Wo, C_out) product per tap, or one product
 with all taps stacked) it is no faster than XLA's: a GEMM with a huge
-contraction axis and a 64x64 output runs at ~35-50 GFLOP/s here, and stacking
+contraction axis and a small (C_out, C_in) output is memory-bound, and stacking
 every tap of the whole image writes and reads kh*kw copies of the input.
 What is fast is im2col *in blocks*: a ``lax.scan`` over blocks of a few output
 rows (``_CHUNK_BYTES`` of stacked taps, about one 640-pixel row at 64
@@ -25,9 +24,10 @@ gather with constant indices) while it fits in cache and adding
 ``g_block^T @ taps`` (C_out, kh*kw*C_in) to a float32 accumulator. Memory: one
 padded copy of x (plus a zero-padded copy of g when the blocks do not divide
 the output evenly) and one block of taps, about ``_CHUNK_BYTES``; XLA's own
-weight gradient also copies x and g (transposed). See
-``benchmarks/conv_weight_grad.py`` for the measured speed-ups; the numbers
-above were measured on a shared 2-core machine.
+weight gradient also copies x and g (transposed). The speed-ups are measured
+by ``benchmarks/conv_weight_grad.py`` (``benchmarks/README.md``, "Convolution
+gradients"); they depend on the CPU, which is why ``conv_impl="xla"`` stays the
+default.
 """
 
 from __future__ import annotations
