@@ -34,7 +34,7 @@ import numpy as np
 from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
 from scipy.spatial import QhullError
 
-from ldc_jax.baselines.ip_basic import _check_depth
+from ldc_jax.baselines.ip_basic import _check_depth, map_images
 
 METHODS = ("nearest", "linear")
 FILLS = ("nearest", "zero")
@@ -129,13 +129,4 @@ def predict_batch(sparse_nhw1, *, method: str = "nearest", **options) -> np.ndar
     Errors name the image index.
     """
     _check_options(method, options.get("fill", "nearest"))
-    batch = np.asarray(sparse_nhw1)
-    if batch.ndim == 4 and batch.shape[3] != 1 or batch.ndim not in (3, 4):
-        raise ValueError(f"sparse_nhw1 must have shape (N, H, W, 1) or (N, H, W), got {batch.shape}")
-    out = np.empty(batch.shape, np.float32)
-    for i in range(batch.shape[0]):
-        try:
-            out[i] = complete_depth(batch[i], method=method, **options)
-        except ValueError as err:
-            raise ValueError(f"image {i} of the batch: {err}") from err
-    return out
+    return map_images(complete_depth, sparse_nhw1, method=method, **options)

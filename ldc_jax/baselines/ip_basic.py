@@ -53,6 +53,7 @@ filled (an all-empty input gives all zeros), never negative and never above
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -282,13 +283,19 @@ def predict_batch(sparse_nhw1, **options) -> np.ndarray:
 
     ``options`` are those of :func:`complete_depth`. Errors name the image index.
     """
+    return map_images(complete_depth, sparse_nhw1, **options)
+
+
+def map_images(complete: Callable[..., np.ndarray], sparse_nhw1, **options) -> np.ndarray:
+    """``complete(image, **options)`` on each image of a batch (N, H, W, 1) or (N, H, W);
+    float32 of the batch's shape, errors naming the image index."""
     batch = np.asarray(sparse_nhw1)
     if batch.ndim == 4 and batch.shape[3] != 1 or batch.ndim not in (3, 4):
         raise ValueError(f"sparse_nhw1 must have shape (N, H, W, 1) or (N, H, W), got {batch.shape}")
     out = np.empty(batch.shape, np.float32)
     for i in range(batch.shape[0]):
         try:
-            out[i] = complete_depth(batch[i], **options)
+            out[i] = complete(batch[i], **options)
         except ValueError as err:
             raise ValueError(f"image {i} of the batch: {err}") from err
     return out
