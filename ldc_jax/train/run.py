@@ -88,7 +88,7 @@ def initial_state(config: Any, run: Run) -> ts.TrainState:
         if getattr(model, "config", None) != run.model_config:
             raise ValueError(
                 f"train.init_from={config.train.init_from} holds {getattr(model, 'config', model)}, "
-                f"but the config asks for {run['model_config']}"
+                f"but the config asks for {run.model_config}"
             )
         _, params, batch_stats = nnx.split(model, nnx.Param, nnx.BatchStat)
         params, batch_stats = sharding.replicate(run.mesh, (params, batch_stats))
