@@ -1,4 +1,5 @@
-"""Flag parsing for the absl entry points (``train.py``, ``eval.py``, ``python -m ldc_jax.experiments``).
+"""Flag parsing for every command, all with absl: the config commands (``train.py``, ``eval.py``,
+``python -m ldc_jax.experiments``, ``enhance train``) and, through ``parse_command``, the rest.
 
 ml_collections applies ``--config.a.b=value`` while absl parses the command line. A value
 of the wrong type comes back as absl's one-line "Flags parsing error", but a field that
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import types
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import NoReturn
@@ -109,7 +111,7 @@ def parse_flags(argv: list[str], flag_values: flags.FlagValues = flags.FLAGS) ->
         given = _config_file(argv)
         message = f"{f'--config={given}' if given else 'the default --config'}: {last_line(e) or e}"
     except flags.Error as e:
-        message = f"{e} (--helpfull lists the flags)"
+        message = f"{' '.join(str(e).split())} (--help lists the flags)"  # absl lists missing flags one a line
     except (KeyError, AttributeError) as e:  # ml_collections: an override of a field that is not there
         if isinstance(e, AttributeError) and "get_config" in str(e):
             exit_with(program, f"--config={_config_file(argv) or '(default)'}: the file defines no get_config()")
@@ -120,5 +122,25 @@ def parse_flags(argv: list[str], flag_values: flags.FlagValues = flags.FLAGS) ->
     exit_with(program, message)
 
 
+def parse_command(program: str, description: str, flag_values: flags.FlagValues,
+                  argv: Sequence[str] | None = None) -> types.SimpleNamespace:
+    """Parse a command's own flags (``argv`` without the program name; None: ``sys.argv[1:]``).
+
+    The commands that take no config define their flags on a private ``FlagValues``
+    (so importing several of them defines nothing twice) and parse it here: ``--help``
+    prints the description and the flags and exits 0; a bad flag, a missing required one
+    or a stray positional argument is one line naming ``program``, exit status 2. Returns
+    the values by name, ``-`` read as ``_`` (``--flip-tta`` is ``.flip_tta``).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--help" in argv or "-h" in argv:
+        print(f"usage: {program} [flags]\n\n{description}\n\n{flag_values.get_help(include_special_flags=False)}")
+        sys.exit(0)
+    rest = parse_flags([program, *argv], flag_values)
+    if len(rest) > 1:
+        exit_with(program, f"unexpected argument(s): {' '.join(rest[1:])} (--help lists the flags)")
+    return types.SimpleNamespace(**{name.replace("-", "_"): flag_values[name].value for name in flag_values})
+
+
 __all__ = ["config_override_error", "define_config_file", "exit_with", "input_errors_in_one_line", "last_line",
-           "parse_flags"]
+           "parse_command", "parse_flags"]

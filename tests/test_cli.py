@@ -135,3 +135,37 @@ def test_bad_data_met_after_start_up_is_one_line(tmp_path):
     line = one_line_error(["eval.py", "--config=configs/tiny.py", f"--checkpoint={tmp_path / 'nockpt'}"], status=1,
                           only_line=False)
     assert line.startswith(f"eval.py: error: {tmp_path / 'nockpt'} is not an ldc_jax model checkpoint"), line
+
+
+# The commands that take no config: their own absl flags, parsed by cli.parse_command.
+PLAIN_COMMANDS = {
+    "python -m ldc_jax.convert": (["-m", "ldc_jax.convert"], "--input"),
+    "python -m ldc_jax.predict": (["-m", "ldc_jax.predict"], "--checkpoint"),
+    "python -m ldc_jax.enhance run": (["-m", "ldc_jax.enhance", "run"], "--weights"),
+    "python -m ldc_jax.enhance compare": (["-m", "ldc_jax.enhance", "compare"], "--method"),
+    "python -m ldc_jax.evaluate.predictions": (["-m", "ldc_jax.evaluate.predictions"], "--predictions"),
+    "python -m ldc_jax.data.synthetic": (["-m", "ldc_jax.data.synthetic"], "--out"),
+    "python -m ldc_jax.data.tfds_builder": (["-m", "ldc_jax.data.tfds_builder"], "--name"),
+}
+
+
+@pytest.mark.parametrize("program", PLAIN_COMMANDS)
+def test_plain_commands_name_themselves_in_help_and_in_every_error(program):
+    args, required = PLAIN_COMMANDS[program]
+    help_text = run_python([*args, "--help"], timeout=120).stdout
+    assert help_text.startswith(f"usage: {program} [flags]") and required in help_text, help_text[:300]
+    missing = one_line_error(args)  # required flags not given
+    assert missing.startswith(f"{program}: error: ") and required in missing, missing
+    stray = one_line_error([*args, "stray", "--nosuchflag=1"])
+    assert stray.startswith(f"{program}: error: ") and "nosuchflag" in stray, stray
+
+
+def test_enhance_without_a_command_says_which_there_are():
+    line = one_line_error(["-m", "ldc_jax.enhance", "rnu"])
+    assert line == "python -m ldc_jax.enhance: error: unknown command 'rnu': give run, train or compare (--help says more)"
+
+
+def test_a_stray_argument_is_named(tmp_path):
+    line = one_line_error(["-m", "ldc_jax.convert", "--input", str(tmp_path / "x.npz"), "--output", str(tmp_path),
+                           "model.pth"])
+    assert line == "python -m ldc_jax.convert: error: unexpected argument(s): model.pth (--help lists the flags)"

@@ -37,7 +37,6 @@ CLI::
 
 from __future__ import annotations
 
-import argparse
 import inspect
 import json
 import shutil
@@ -59,6 +58,9 @@ except ImportError as e:  # pragma: no cover - depends on the environment
         "pip install 'tensorflow-datasets>=4.9.10,<4.10'"
     ) from e
 
+from absl import flags
+
+from ldc_jax.cli import parse_command
 from ldc_jax.data import synthetic
 from ldc_jax.data.image_io import DataError, check_example, gray_of
 from ldc_jax.data.readers import open_dataset
@@ -311,27 +313,26 @@ def open_tfds(out_dir: str | Path, split: str, *, config_name: str) -> TfdsDepth
 # --------------------------------------------------------------------------- CLI
 
 
+PROG = "python -m ldc_jax.data.tfds_builder"
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m ldc_jax.data.tfds_builder",
-        description="Pack a dataset's split(s) into TFDS ArrayRecord files "
-                    "(<out>/ldc_depth/<config>/1.0.0/).")
-    ap.add_argument("--name", required=True,
-                    help="synthetic | kitti | kitti_like | carla | robotcar | list")
-    ap.add_argument("--root", default=None, help="dataset root folder (not for synthetic)")
-    ap.add_argument("--split", action="append", default=None,
-                    help="split to pack; repeat for several (default: train)")
-    ap.add_argument("--out", required=True, help="TFDS data_dir to write under")
-    ap.add_argument("--config-name", default=None, help="TFDS config name (default: --name)")
-    ap.add_argument("--depth-scale", type=float, default=None,
-                    help="stored depth / scale = metres (default: the reader's)")
-    ap.add_argument("--list-file", default=None, help="list file for carla / robotcar")
-    ap.add_argument("--num", type=int, default=8, help="synthetic: samples per split")
-    ap.add_argument("--seed", type=int, default=0, help="synthetic: seed")
-    ap.add_argument("--height", type=int, default=None, help="synthetic: image height")
-    ap.add_argument("--width", type=int, default=None, help="synthetic: image width")
-    ap.add_argument("--overwrite", action="store_true", help="replace an existing build")
-    args = ap.parse_args(argv)
+    fv = flags.FlagValues()
+    flags.DEFINE_string("name", None, "synthetic | kitti | kitti_like | carla | robotcar | list", flag_values=fv,
+                        required=True)
+    flags.DEFINE_string("root", None, "dataset root folder (not for synthetic)", flag_values=fv)
+    flags.DEFINE_multi_string("split", None, "split to pack; repeat for several (default: train)", flag_values=fv)
+    flags.DEFINE_string("out", None, "TFDS data_dir to write under", flag_values=fv, required=True)
+    flags.DEFINE_string("config-name", None, "TFDS config name (default: --name)", flag_values=fv)
+    flags.DEFINE_float("depth-scale", None, "stored depth / scale = metres (default: the reader's)", flag_values=fv)
+    flags.DEFINE_string("list-file", None, "list file for carla / robotcar", flag_values=fv)
+    flags.DEFINE_integer("num", 8, "synthetic: samples per split", flag_values=fv)
+    flags.DEFINE_integer("seed", 0, "synthetic: seed", flag_values=fv)
+    flags.DEFINE_integer("height", None, "synthetic: image height", flag_values=fv)
+    flags.DEFINE_integer("width", None, "synthetic: image width", flag_values=fv)
+    flags.DEFINE_bool("overwrite", False, "replace an existing build", flag_values=fv)
+    args = parse_command(PROG, "Pack a dataset's split(s) into TFDS ArrayRecord files "
+                       "(<out>/ldc_depth/<config>/1.0.0/).", fv, argv)
     options = {} if args.list_file is None else {"list_file": args.list_file}
     try:
         target = build_tfds(args.name, args.root, args.split or ["train"], args.out,
@@ -339,7 +340,7 @@ def main(argv: list[str] | None = None) -> int:
                             num=args.num, seed=args.seed, height=args.height, width=args.width,
                             overwrite=args.overwrite, **options)
     except (DataError, FileExistsError, ValueError) as e:
-        print(f"{ap.prog}: error: {e}", file=sys.stderr)
+        print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1
     config = args.config_name or args.name
     for split in args.split or ["train"]:

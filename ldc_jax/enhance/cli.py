@@ -1,19 +1,18 @@
 """``python -m ldc_jax.enhance run | train | compare``: the enhancement command line.
 
-``run`` and ``compare`` take argparse flags; ``train`` takes the absl / ml_collections
-config flags of ``train.py`` (``--config FILE --config.a.b=value --workdir DIR``).
+``run`` and ``compare`` take their own flags; ``train`` takes the config flags of
+``train.py`` (``--config FILE --config.a.b=value --workdir DIR``), all parsed by absl.
 Bad input ends in one line naming the program and exit status 1; bad usage in status 2.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections.abc import Sequence
 
 from absl import flags
 
-from ldc_jax.cli import define_config_file, exit_with, parse_flags
+from ldc_jax.cli import define_config_file, exit_with, parse_command, parse_flags
 from ldc_jax.data.image_io import DataError
 from ldc_jax.enhance import compare
 from ldc_jax.enhance.inference import run
@@ -23,24 +22,28 @@ from ldc_jax.models.convert import ConversionError
 PROG = "python -m ldc_jax.enhance"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog=PROG, description="Low-light enhancement with SCI / SCI+RICD: run, train, compare.",
-    )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="{run,train,compare}")
-    p_run = sub.add_parser("run", help="enhance a folder of images")
-    p_run.add_argument(
-        "--weights", required=True,
-        help="released SCI state dict (.pt, .pth or .npz) or a model directory written by 'train'",
-    )
-    p_run.add_argument("--input", required=True, help="folder of PNG/JPEG/BMP images")
-    p_run.add_argument("--output", required=True, help="folder for the outputs (created if missing)")
-    # train's options are absl/ml_collections flags, parsed by _train_main's own flag set.
-    sub.add_parser("train", help="train SCI or SCI+RICD self-supervised (--config FILE --workdir DIR)",
-                   add_help=False)
-    sub.add_parser("compare", help="the NIQE / DE / PSNR / SSIM table of several methods "
-                                   "(python -m ldc_jax.enhance compare --help)", add_help=False)
-    return parser
+USAGE = f"""usage: {PROG} {{run,train,compare}} [flags]
+
+  run       enhance a folder of images (--weights W --input DIR --output DIR)
+  train     train SCI or SCI+RICD self-supervised (--config FILE --workdir DIR)
+  compare   the NIQE / DE / PSNR / SSIM table of several methods
+
+{PROG} COMMAND --help lists a command's flags."""
+
+
+def _run_main(argv: Sequence[str]) -> int:
+    fv = flags.FlagValues()
+    flags.DEFINE_string("weights", None, "released SCI state dict (.pt, .pth or .npz) or a model directory "
+                        "written by 'train'", flag_values=fv, required=True)
+    flags.DEFINE_string("input", None, "folder of PNG/JPEG/BMP images", flag_values=fv, required=True)
+    flags.DEFINE_string("output", None, "folder for the outputs (created if missing)", flag_values=fv, required=True)
+    args = parse_command(f"{PROG} run", "Enhance a folder of images.", fv, argv)
+    try:
+        run(args.weights, args.input, args.output)
+    except (DataError, ConversionError, FileNotFoundError, ImportError) as e:
+        print(f"{PROG} run: error: {e}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def _train_main(argv: Sequence[str]) -> int:
@@ -63,16 +66,12 @@ def _train_main(argv: Sequence[str]) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 1 bad input, 2 usage)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    command = argv[0] if argv else None
-    if command == "train":
-        return _train_main(argv[1:])
-    if command == "compare":
-        return compare.main(argv[1:])
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        run(args.weights, args.input, args.output)
-    except (DataError, ConversionError, FileNotFoundError, ImportError) as e:
-        print(f"{PROG} run: error: {e}", file=sys.stderr)
-        return 1
-    return 0
+    command, rest = (argv[0], argv[1:]) if argv else (None, [])
+    commands = {"run": _run_main, "train": _train_main, "compare": compare.main}
+    if command in ("-h", "--help"):
+        print(USAGE)
+        return 0
+    if command not in commands:
+        exit_with(PROG, f"{'no command' if command is None else f'unknown command {command!r}'}: "
+                        "give run, train or compare (--help says more)")
+    return commands[command](rest)

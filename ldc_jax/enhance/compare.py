@@ -22,7 +22,6 @@ Writes ``compare.md``, ``compare.json`` and, with ``--figure``, ``figure.png``
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -31,7 +30,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from absl import flags
 
+from ldc_jax.cli import exit_with, parse_command
 from ldc_jax.data.image_io import DataError, read_rgb, to_float, to_uint8
 from ldc_jax.data.images import ImageFolderSource, SyntheticNightImages
 from ldc_jax.enhance.inference import enhance_image, load_weights
@@ -155,31 +156,30 @@ def figure(methods: dict[str, Enhancer], image_path: str | Path, out_png: Path, 
     return out_png
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m ldc_jax.enhance compare", description=__doc__.split("\n\n")[0])
-    p.add_argument("--method", action="append", required=True,
-                   help="'identity' or LABEL=WEIGHTS (released .pt/.pth/.npz or an 'enhance train' model dir)")
-    p.add_argument("--synthetic", type=int, default=0, help="number of synthetic night/day test pairs")
-    p.add_argument("--synthetic-size", default="320x576", help="HxW of the synthetic renders")
-    p.add_argument("--seed", type=int, default=0, help="synthetic scenes' seed")
-    p.add_argument("--folder", action="append", default=[], help="folder of real images (no reference)")
-    p.add_argument("--figure", help="an image to show every method's output and illumination on")
-    p.add_argument("--out", required=True, help="output directory")
-    return p
+PROG = "python -m ldc_jax.enhance compare"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    fv = flags.FlagValues()
+    flags.DEFINE_multi_string("method", None, "'identity' or LABEL=WEIGHTS (released .pt/.pth/.npz or an "
+                              "'enhance train' model dir); repeat for several", flag_values=fv, required=True)
+    flags.DEFINE_integer("synthetic", 0, "number of synthetic night/day test pairs", flag_values=fv, lower_bound=0)
+    flags.DEFINE_string("synthetic-size", "320x576", "HxW of the synthetic renders", flag_values=fv)
+    flags.DEFINE_integer("seed", 0, "synthetic scenes' seed", flag_values=fv)
+    flags.DEFINE_multi_string("folder", [], "folder of real images (no reference); repeat for several",
+                              flag_values=fv)
+    flags.DEFINE_string("figure", None, "an image to show every method's output and illumination on",
+                        flag_values=fv)
+    flags.DEFINE_string("out", None, "output directory", flag_values=fv, required=True)
+    args = parse_command(PROG, __doc__.split("\n\n")[0], fv, argv)
     try:
         hw = tuple(int(v) for v in args.synthetic_size.lower().split("x"))
         if len(hw) != 2:
             raise ValueError
     except ValueError:
-        print(f"--synthetic-size must be HxW, got {args.synthetic_size!r}", file=sys.stderr)
-        return 2
+        exit_with(PROG, f"--synthetic-size must be HxW, got {args.synthetic_size!r}")
     if not args.synthetic and not args.folder:
-        print("give --synthetic N and/or --folder DIR", file=sys.stderr)
-        return 2
+        exit_with(PROG, "give --synthetic N and/or --folder DIR")
     out = Path(args.out)
     try:
         methods = {}
@@ -191,7 +191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sets = datasets(args.synthetic, hw, args.folder, args.seed)
         results = compare(methods, sets)
     except (DataError, ConversionError, FileNotFoundError) as e:
-        print(f"python -m ldc_jax.enhance compare: error: {e}", file=sys.stderr)
+        print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1
     out.mkdir(parents=True, exist_ok=True)
     table = markdown(results)

@@ -9,14 +9,15 @@ prediction cropped back. Depth PNGs are 16-bit, value / scale = metres.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 import jax
 import numpy as np
+from absl import flags
 
 from ldc_jax import sharding
+from ldc_jax.cli import parse_command
 from ldc_jax.data import image_io
 from ldc_jax.data.pipeline import to_model_inputs
 from ldc_jax.evaluate import loop as eval_loop
@@ -35,18 +36,22 @@ def predict_depth(checkpoint_dir: str | Path, rgb: np.ndarray, sparse: np.ndarra
     return np.maximum(np.asarray(jax.device_get(out["depth"]))[0], 0.0)
 
 
+PROG = "python -m ldc_jax.predict"
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m ldc_jax.predict", description="dense depth from one image and its sparse depth")
-    p.add_argument("--checkpoint", required=True,
-                   help="model directory: a trained WORKDIR/model or best, or `python -m ldc_jax.convert` output")
-    p.add_argument("--image", required=True, help="8-bit colour image (PNG/JPEG)")
-    p.add_argument("--sparse", required=True, help="16-bit sparse depth PNG, 0 = no return")
-    p.add_argument("--output", required=True, help="where the 16-bit dense depth PNG goes")
-    p.add_argument("--sparse-scale", type=float, default=image_io.KITTI_DEPTH_SCALE,
-                   help="PNG value per metre of --sparse (default: KITTI's 256; --output is always written at 256)")
-    p.add_argument("--color", default="", help="also write a colour-mapped picture of the prediction here")
-    p.add_argument("--flip-tta", action="store_true", help="average with the prediction of the mirrored input")
-    a = p.parse_args(argv)
+    """``python -m ldc_jax.predict``: 0 when written, 2 for unusable inputs (one line)."""
+    fv = flags.FlagValues()
+    flags.DEFINE_string("checkpoint", None, "model directory: a trained WORKDIR/model or best, or "
+                        "`python -m ldc_jax.convert` output", flag_values=fv, required=True)
+    flags.DEFINE_string("image", None, "8-bit colour image (PNG/JPEG)", flag_values=fv, required=True)
+    flags.DEFINE_string("sparse", None, "16-bit sparse depth PNG, 0 = no return", flag_values=fv, required=True)
+    flags.DEFINE_string("output", None, "where the 16-bit dense depth PNG goes", flag_values=fv, required=True)
+    flags.DEFINE_float("sparse-scale", image_io.KITTI_DEPTH_SCALE,
+                       "PNG value per metre of --sparse (--output is always written at 256)", flag_values=fv)
+    flags.DEFINE_string("color", "", "also write a colour-mapped picture of the prediction here", flag_values=fv)
+    flags.DEFINE_bool("flip-tta", False, "average with the prediction of the mirrored input", flag_values=fv)
+    a = parse_command(PROG, "Dense depth from one image and its sparse depth.", fv, argv)
     try:
         rgb = image_io.read_rgb(a.image)
         sparse = image_io.read_depth(a.sparse, scale=a.sparse_scale)
@@ -54,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
             raise image_io.DataError(f"{a.sparse}: {sparse.shape[1]}x{sparse.shape[0]} but {a.image} is {rgb.shape[1]}x{rgb.shape[0]}")
         checkpoint.read_metadata(a.checkpoint)  # before compiling anything
     except (image_io.DataError, FileNotFoundError) as e:
-        print(f"{p.prog}: error: {e}", file=sys.stderr)
+        print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
     dense = predict_depth(a.checkpoint, rgb, sparse, flip_tta=a.flip_tta)
     image_io.write_depth(a.output, dense)

@@ -20,7 +20,6 @@ on one line to stderr and exits with status 2.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import struct
@@ -29,6 +28,9 @@ import zlib
 from collections.abc import Sequence
 from pathlib import Path
 
+from absl import flags
+
+from ldc_jax.cli import parse_command
 from ldc_jax.data.image_io import KITTI_DEPTH_SCALE, DataError, gray_of, read_depth, read_rgb
 from ldc_jax.metrics.depth import (
     DEFAULT_BRIGHT_THRESHOLD,
@@ -197,30 +199,6 @@ def _json_safe(obj):
     return obj
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="python -m ldc_jax.evaluate.predictions",
-        description="Depth metrics of predicted PNGs against ground truth (paired by file name).",
-    )
-    add = parser.add_argument
-    add("--predictions", required=True, type=Path, help="folder of predicted 16-bit PNGs")
-    add("--groundtruth", required=True, type=Path, help="folder of ground-truth 16-bit PNGs")
-    add("--images", type=Path, default=None, help="folder of input RGB images (same names)")
-    add("--out", type=Path, default=None, help="write metrics.json and metrics.md here")
-    add("--units", choices=("m", "kitti"), default="m", help="m: m, 1/m; kitti: mm, 1/km")
-    add("--scale", type=float, default=KITTI_DEPTH_SCALE, help="PNG value per metre")
-    parser.add_argument("--no-fill", action="store_true", help="do not fill prediction holes first")
-    parser.add_argument("--dark-threshold", type=float, default=DEFAULT_DARK_THRESHOLD)
-    parser.add_argument("--bright-threshold", type=float, default=DEFAULT_BRIGHT_THRESHOLD)
-    parser.add_argument(
-        "--depth-edges",
-        default=",".join(f"{e:g}" for e in DEFAULT_DEPTH_EDGES),
-        help="comma-separated inner edges (m) of the gt-depth bins",
-    )
-    parser.add_argument("--per-image", action="store_true", help="add a per-image table")
-    return parser
-
-
 def score_folders(
     predictions: Path,
     groundtruth: Path,
@@ -251,23 +229,42 @@ def score_folders(
     return text
 
 
+PROG = "python -m ldc_jax.evaluate.predictions"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns 0, or 2 for bad input (one ``PROG: error:`` line on stderr)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    fv = flags.FlagValues()
+    flags.DEFINE_string("predictions", None, "folder of predicted 16-bit PNGs", flag_values=fv, required=True)
+    flags.DEFINE_string("groundtruth", None, "folder of ground-truth 16-bit PNGs", flag_values=fv, required=True)
+    flags.DEFINE_string("images", None, "folder of input RGB images (same names)", flag_values=fv)
+    flags.DEFINE_string("out", None, "write metrics.json and metrics.md here", flag_values=fv)
+    flags.DEFINE_enum("units", "m", ["m", "kitti"], "m: m, 1/m; kitti: mm, 1/km", flag_values=fv)
+    flags.DEFINE_float("scale", KITTI_DEPTH_SCALE, "PNG value per metre", flag_values=fv)
+    flags.DEFINE_bool("no-fill", False, "do not fill prediction holes first", flag_values=fv)
+    flags.DEFINE_float("dark-threshold", DEFAULT_DARK_THRESHOLD, "mean luma below which an image is dark",
+                       flag_values=fv)
+    flags.DEFINE_float("bright-threshold", DEFAULT_BRIGHT_THRESHOLD, "mean luma above which an image is "
+                       "overexposed", flag_values=fv)
+    flags.DEFINE_string("depth-edges", ",".join(f"{e:g}" for e in DEFAULT_DEPTH_EDGES),
+                        "comma-separated inner edges (m) of the gt-depth bins", flag_values=fv)
+    flags.DEFINE_bool("per-image", False, "add a per-image table", flag_values=fv)
+    args = parse_command(PROG, "Depth metrics of predicted PNGs against ground truth (paired by file name).", fv,
+                         argv)
     try:
         try:
             edges = tuple(float(x) for x in args.depth_edges.split(",") if x.strip())
         except ValueError as e:
             raise DataError(f"--depth-edges: {e}") from None
         text = score_folders(
-            args.predictions, args.groundtruth, images=args.images, out=args.out, units=args.units,
-            scale=args.scale, fill_holes=not args.no_fill, dark_threshold=args.dark_threshold,
+            Path(args.predictions), Path(args.groundtruth), images=Path(args.images) if args.images else None,
+            out=Path(args.out) if args.out else None, units=args.units, scale=args.scale,
+            fill_holes=not args.no_fill, dark_threshold=args.dark_threshold,
             bright_threshold=args.bright_threshold, depth_edges=edges, per_image=args.per_image,
         )
     except (DataError, ValueError, OSError) as e:
         message = " ".join(str(e).split())
-        print(f"{parser.prog}: error: {message}", file=sys.stderr)
+        print(f"{PROG}: error: {message}", file=sys.stderr)
         return 2
     print(text, end="")
     return 0

@@ -17,7 +17,6 @@ writes an orbax checkpoint of the model state that ``eval.py`` and
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import re
 import sys
@@ -28,9 +27,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from absl import flags
 from flax import nnx
 
-from ldc_jax.cli import last_line
+from ldc_jax.cli import last_line, parse_command
 from ldc_jax.models import checkpoint
 from ldc_jax.models.enhancer import SCITestModel, sci_enhancer, sci_test_model
 from ldc_jax.models.layers import BatchNorm, Conv, ConvTranspose, PReLU
@@ -322,16 +322,20 @@ def load_released_sci_training(path: str | Path, *, stages: int = 3):
     return model
 
 
+PROG = "python -m ldc_jax.convert"
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ldc_jax.convert", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--input", required=True, help=".pth/.pt/.npz state dict")
-    parser.add_argument("--output", required=True, help="directory for the orbax checkpoint")
-    parser.add_argument("--model", choices=("ldcnet", "sci"), default="ldcnet")
-    args = parser.parse_args(argv)
+    """``python -m ldc_jax.convert``: 0 when written, 2 for an unusable checkpoint (one line)."""
+    fv = flags.FlagValues()
+    flags.DEFINE_string("input", None, ".pth/.pt/.npz state dict", flag_values=fv, required=True)
+    flags.DEFINE_string("output", None, "directory for the orbax checkpoint", flag_values=fv, required=True)
+    flags.DEFINE_enum("model", "ldcnet", ["ldcnet", "sci"], "which network the state dict holds", flag_values=fv)
+    args = parse_command(PROG, __doc__.split("\n\n")[0], fv, argv)
     try:
         model = load_released_ldcnet(args.input) if args.model == "ldcnet" else load_released_sci(args.input)
     except (ConversionError, FileNotFoundError, ImportError) as e:
-        print(f"{parser.prog}: error: {e}", file=sys.stderr)
+        print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
     meta = {"source": str(args.input), "model": args.model}
     if args.model == "ldcnet":

@@ -10,14 +10,15 @@ counts and shares of the total. ``param_table(model)`` returns the rows.
 
 from __future__ import annotations
 
-import argparse
 import ast
 from collections.abc import Iterator, Sequence
 from typing import Any
 
 import jax
+from absl import flags
 from flax import nnx
 
+from ldc_jax.cli import exit_with, parse_command
 from ldc_jax.models.ldcnet import PRESETS, LDCNet, count_params, preset
 
 TOTAL = "total"
@@ -84,17 +85,20 @@ def _parse_value(text: str) -> Any:
         return text
 
 
+PROG = "python -m ldc_jax.models.summary"
+
+
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m ldc_jax.models.summary", description=__doc__.splitlines()[0])
-    parser.add_argument("--preset", default="official", choices=sorted(PRESETS))
-    parser.add_argument("--bc", type=int, default=16)
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="any other config field")
-    args = parser.parse_args(argv)
+    fv = flags.FlagValues()
+    flags.DEFINE_enum("preset", "official", sorted(PRESETS), "LDCNet preset", flag_values=fv)
+    flags.DEFINE_integer("bc", 16, "base channel count", flag_values=fv)
+    flags.DEFINE_multi_string("set", [], "KEY=VALUE: any other config field (repeatable)", flag_values=fv)
+    args = parse_command(PROG, __doc__.splitlines()[0], fv, argv)
     overrides = {"bc": args.bc}
     for item in args.set:
         key, sep, value = item.partition("=")
         if not sep:
-            parser.error(f"--set expects KEY=VALUE, got {item!r}")
+            exit_with(PROG, f"--set expects KEY=VALUE, got {item!r}")
         overrides[key] = _parse_value(value)
     config = preset(args.preset, **overrides)
     rows = param_table(abstract_model(config))

@@ -11,7 +11,6 @@ The operators need no training, so this runs in seconds on a CPU.
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
@@ -19,8 +18,10 @@ import cv2
 import jax
 import jax.numpy as jnp
 import numpy as np
+from absl import flags
 
 from ldc_jax import ops
+from ldc_jax.cli import parse_command
 
 DEFAULT_IMAGE = Path(__file__).resolve().parents[2] / "shared/fixtures/night_rgb/robotcar_night_1418756721422679.png"
 KERNEL_PAIRS = ((3, 1), (5, 3), (7, 5), (7, 3))
@@ -133,11 +134,12 @@ def run(out: Path, image: Path | None = None) -> Path:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m ldc_jax.ops.pictures", description="ldc_jax operator pictures")
-    parser.add_argument("--out", type=Path, default=Path("runs/operators"))
-    parser.add_argument("--image", type=Path, default=None)
-    args = parser.parse_args(argv)
-    run(args.out, args.image)
+    fv = flags.FlagValues()
+    flags.DEFINE_string("out", "runs/operators", "folder for the pictures and report.md", flag_values=fv)
+    flags.DEFINE_string("image", None, "a night image to run the operators on (default: a RobotCar frame)",
+                        flag_values=fv)
+    args = parse_command("python -m ldc_jax.ops.pictures", "Pictures of the differencing operators.", fv, argv)
+    run(Path(args.out), Path(args.image) if args.image else None)
 
 
 if __name__ == "__main__":
