@@ -65,6 +65,7 @@ def require_fixtures(*parts: str) -> Path:
 # --dist loadfile, a long file started last would run alone at the end.
 _SLOW_FILES_FIRST = (
     "test_train.py",
+    "test_learning.py",
     "test_distributed.py",
     "test_ldcnet_parity.py",
     "test_experiments.py",
