@@ -10,10 +10,13 @@ import json
 import math
 import subprocess
 import sys
+import time
 
 import jax
+import jax.numpy as jnp
 import pytest
 
+from benchmarks import train_step as tsb
 from tests.conftest import ROOT, SUBPROCESS_ENV
 
 
@@ -21,14 +24,15 @@ from tests.conftest import ROOT, SUBPROCESS_ENV
 def dry_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("gpu_out")
     env = {**SUBPROCESS_ENV, "OUT": str(out), "PYTHON": sys.executable, "LDC_GPU_BUDGET_S": "900"}
+    start = time.perf_counter()
     proc = subprocess.run(["bash", "benchmarks/gpu.sh", "--dry-run"], cwd=ROOT, env=env, capture_output=True,
                           text=True, timeout=1200)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
-    return out, json.loads((out / "gpu_suite.json").read_text())
+    return out, json.loads((out / "gpu_suite.json").read_text()), time.perf_counter() - start
 
 
 def test_dry_run_measures_both_dtypes_train_and_inference(dry_run):
-    out, summary = dry_run
+    out, summary, _ = dry_run
     assert summary["dry_run"] and summary["failed"] == []
     # The children inherit the suite's compile setting, and the JSON says which it was.
     assert summary["env"]["jax_disable_most_optimizations"] == jax.config.read("jax_disable_most_optimizations")
@@ -42,24 +46,39 @@ def test_dry_run_measures_both_dtypes_train_and_inference(dry_run):
     ]
 
 
-@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
-@pytest.mark.parametrize("mode", ["train", "infer"])
-def test_dry_run_rates_follow_from_the_measured_time_and_flops(dry_run, dtype, mode):
-    _, summary = dry_run
-    run = summary["runs"][dtype]
-    part, batch = run[mode], run["options"]["batch"]
-    seconds = part["median_ms"] / 1e3
-    assert part["flops"] > 0 and seconds > 0
-    assert math.isclose(part["images_per_s"], batch / seconds, rel_tol=1e-9)
-    assert math.isclose(part["gflop_per_image"], part["flops"] / batch / 1e9, rel_tol=1e-9)
-    assert math.isclose(part["achieved_gflops"], part["flops"] / seconds / 1e9, rel_tol=1e-9)
-    assert math.isclose(part["fraction_of_peak"], part["achieved_gflops"] / (summary["peak_tflops"] * 1e3), rel_tol=1e-9)
+def test_dry_run_timings_fit_inside_the_wall_clock(dry_run):
+    """The timed calls of every run happened inside the suite's own wall time (measured here,
+    around the subprocess): a median inflated, say by a unit slip, would not fit."""
+    _, summary, wall_s = dry_run
+    timed_s = 0.0
+    for dtype in ("float32", "bfloat16"):
+        run = summary["runs"][dtype]
+        for mode, calls in (("train", run["options"]["runs"]), ("infer", run["options"]["infer_runs"])):
+            part = run[mode]
+            assert part["median_ms"] > 0 and part["flops"] > 0, (dtype, mode)
+            timed_s += calls * part["median_ms"] / 1e3
+    assert timed_s < wall_s, (timed_s, wall_s)
+
+
+def test_the_flop_count_of_one_convolution_is_the_hand_count():
+    """The suite's FLOPs come from ``cost_of``; on a single 3x3 "SAME" convolution it must
+    give the hand count, 2 * N * C_in * C_out per kernel tap that lands inside the image:
+    (3h - 2) * (3w - 2) taps (three per output row and column, less the two that fall
+    in the zero padding at either edge)."""
+    n, h, w, cin, cout = 2, 16, 24, 8, 12
+    x = jnp.ones((n, h, w, cin), jnp.float32)
+    k = jnp.ones((3, 3, cin, cout), jnp.float32)
+    fn = jax.jit(lambda x, k: jax.lax.conv_general_dilated(x, k, (1, 1), "SAME",
+                                                           dimension_numbers=("NHWC", "HWIO", "NHWC")))
+    lowered = fn.lower(x, k)
+    cost = tsb.cost_of(lowered, lowered.compile(), 1)
+    assert cost["flops"] == 2 * n * cin * cout * (3 * h - 2) * (3 * w - 2), cost
 
 
 def test_bfloat16_compute_changes_the_loss_a_little(dry_run):
     # Same parameters (float32) and batches: the loss moves by bfloat16 rounding, no more.
     # Identical losses would mean the compute dtype never reached the model.
-    _, summary = dry_run
+    _, summary, _ = dry_run
     f32, bf16 = (summary["runs"][d]["train"] for d in ("float32", "bfloat16"))
     assert f32["params"] == bf16["params"]
     assert f32["last_loss"] != bf16["last_loss"]

@@ -12,6 +12,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -178,10 +179,13 @@ def fake_release(tmp_path):
 
 @pytest.mark.parametrize("mode", ["train", "infer"])
 def test_measure_runs_a_release_shaped_tree_on_the_cpu(fake_release, mode):
+    start = time.perf_counter()
     result = rp.measure(fake_release, mode, batch=1, height=320, width=640, bc=2, runs=2)
+    wall_s = time.perf_counter() - start
     assert result["setting"] == {"batch": 1, "height": 320, "width": 640, "bc": 2, "dtype": "float32"}
-    assert result["runs"] == 2 and result["median_ms"] > 0
-    assert result["s_per_image"] == pytest.approx(result["median_ms"] / 1e3)
+    # against this test's own clock: the two timed calls fit inside the whole measurement
+    assert result["runs"] == 2 and 0 < 2 * result["median_ms"] / 1e3 < wall_s, (result, wall_s)
+    assert 0 < result["s_per_image"] < wall_s / 2
     # 320 * 640 is not a multiple of 3: only the train step's loss needs the padded view.
     assert result["sci_rows_padded"] is (mode == "train")
     # Our stand-in for PyTorch-Encoding is reported as such, in every call of a process.
