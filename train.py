@@ -25,6 +25,9 @@ def main(argv: list[str]) -> None:
 
     logging.set_verbosity(logging.WARNING)  # orbax logs every save at INFO
     if _COORD.value or _DIST.value:
+        # Cross-process collectives on the CPU need an implementation (gloo); accelerator
+        # backends bring their own, and for them this setting changes nothing.
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
         jax.distributed.initialize(
             coordinator_address=_COORD.value, num_processes=_NPROC.value, process_id=_PID.value
         )

@@ -359,7 +359,7 @@ def measure_train(config: Any, runs: int, trim: bool = True) -> dict[str, Any]:
     lowered, compiled, result = compile_timed(run.step, (state, batch, rng))
     rss_compiled = peak_rss_gib()
     log(f"train: compiled in {result['compile_s']:.1f} s; warm-up and {runs} timed steps")
-    nominal = nominal_flops(config, lambda plain: plain["step"].lower(state, batch, rng))
+    nominal = nominal_flops(config, lambda plain: plain.step.lower(state, batch, rng))
     if trim:
         # As train_loop.compile_step does: the compiler's freed scratch back to the OS.
         result["host_heap_trimmed"] = trim_host_heap()
@@ -410,7 +410,7 @@ def measure_infer(config: Any, runs: int) -> dict[str, Any]:
     lowered, compiled, result = compile_timed(predict, args)
     rss_compiled = peak_rss_gib()
     log(f"infer: compiled in {result['compile_s']:.1f} s; warm-up and {runs} timed calls")
-    nominal = nominal_flops(config, lambda plain: jax.jit(plain["predict"], in_shardings=(rep, rep, bat)).lower(*args))
+    nominal = nominal_flops(config, lambda plain: jax.jit(plain.predict, in_shardings=(rep, rep, bat)).lower(*args))
     result.update(time_calls(lambda: jax.block_until_ready(compiled(*args)), runs))
     log(f"infer: median {result['median_ms']:.1f} ms a call")
     result.update(cost_of(lowered, compiled, mesh.size, nominal=nominal))

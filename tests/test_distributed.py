@@ -88,3 +88,30 @@ def test_two_processes_end_with_identical_parameters(device_runs):
     assert results[0]["checksum"] == results[1]["checksum"]
     assert results[0]["losses"] == results[1]["losses"]
     np.testing.assert_allclose(results[0]["losses"], device_runs["one"]["losses"][:2], rtol=1e-5)
+
+
+def _metrics(workdir) -> tuple[list[float], float]:
+    rows = [json.loads(line) for line in (workdir / "metrics.jsonl").read_text().splitlines()]
+    rmse = json.loads((workdir / "eval" / "metrics.json").read_text())["per_image_mean"]["rmse"]
+    return [r["loss"] for r in rows if "loss" in r], rmse
+
+
+def test_train_py_on_two_processes_matches_one_process(tmp_path):
+    """``train.py`` itself (the CPU collectives it sets, its checkpoints, export and evaluation)
+    on two jax.distributed processes of one CPU device each, against one process."""
+    port = str(_free_port())
+    two = tmp_path / "two"
+    cmds = [[sys.executable, "train.py", "--config", "configs/tiny.py", "--workdir", str(two), "--coordinator",
+             f"127.0.0.1:{port}", "--num_processes", "2", "--process_id", str(i)] for i in range(2)]
+    procs = [subprocess.Popen(c, cwd=ROOT, env=SUBPROCESS_ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for c in cmds]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for p, (_, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-3000:]
+    run_python(["train.py", "--config", "configs/tiny.py", "--workdir", str(tmp_path / "one")])
+    losses_two, rmse_two = _metrics(two)
+    losses_one, rmse_one = _metrics(tmp_path / "one")
+    assert len(losses_two) == len(losses_one) == 3
+    np.testing.assert_allclose(losses_two, losses_one, rtol=1e-5)
+    np.testing.assert_allclose(rmse_two, rmse_one, rtol=1e-5)
+    assert (two / "model" / "ldc_jax.json").exists() and (two / "best" / "ldc_jax.json").exists()

@@ -62,6 +62,18 @@ def test_shards_are_disjoint_and_cover_the_source():
     assert seen[0].isdisjoint(seen[1]) and seen[0] | seen[1] == set(range(8))
 
 
+def test_the_processes_rows_make_up_the_one_process_global_batches():
+    """Two processes of 2 rows each see, together, exactly the batches of 4 that one process
+    sees, epoch after epoch (10 samples: each epoch cut to two global batches)."""
+    aug = TrainAugment(4, 6, jitter=0.1)
+    whole = train_dataset(ColumnSource(n=10), batch_size=4, augment=aug, seed=5, shard_index=0, shard_count=1)
+    parts = [train_dataset(ColumnSource(n=10), batch_size=2, augment=aug, seed=5, shard_index=p, shard_count=2)
+             for p in range(2)]
+    for k in range(6):
+        for key in ("rgb", "gt"):
+            np.testing.assert_array_equal(np.concatenate([parts[0][k][key], parts[1][k][key]]), whole[k][key])
+
+
 def test_eval_batches_keep_every_sample_with_a_mask():
     batches = list(eval_batches(ColumnSource(n=5), batch_size=2))
     assert [b["mask"].tolist() for b in batches] == [[1, 1], [1, 1], [1, 0]]

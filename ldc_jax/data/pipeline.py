@@ -90,24 +90,28 @@ def train_dataset(
     shard_index: int | None = None,
     shard_count: int | None = None,
 ) -> grain.MapDataset:
-    """Shuffled, repeated, augmented batches of ``batch_size`` (per process), remainder dropped.
+    """Shuffled, repeated, augmented batches of ``batch_size`` (per process).
 
-    Each process reads its own shard (every ``shard_count``-th sample from
-    ``shard_index``); defaults: this JAX process of all of them.
+    Every process walks the same shuffled and augmented sequence of global batches
+    (``shard_count * batch_size`` samples, remainder of an epoch dropped) and takes
+    its own ``batch_size`` rows of each, rows ``shard_index * batch_size`` on: the
+    global batches, and so a run's losses, do not depend on the process count.
+    Defaults: this JAX process of all of them.
     """
     if len(source) == 0:
         raise ValueError("the training source is empty")
     shard_index = jax.process_index() if shard_index is None else shard_index
     shard_count = jax.process_count() if shard_count is None else shard_count
-    ds = grain.MapDataset.source(source)[shard_index::shard_count]
-    if len(ds) < batch_size:
-        raise ValueError(f"a shard of {len(ds)} samples cannot fill a batch of {batch_size}")
+    if len(source) < batch_size * shard_count:
+        raise ValueError(f"{len(source)} samples cannot fill a global batch of {shard_count} x {batch_size}")
+    ds = grain.MapDataset.source(source)
+    epoch = len(ds) // (batch_size * shard_count) * batch_size * shard_count
+    # Each epoch's shuffle cut to whole global batches, then the process's rows of each.
+    per_epoch = ds.seed(seed).shuffle()[:epoch]
     return (
-        ds.seed(seed)
-        .shuffle()
-        .repeat()
+        per_epoch.repeat()
         .random_map(_Augment(augment))
-        .batch(batch_size, drop_remainder=True)
+        .batch(batch_size, drop_remainder=True)[shard_index::shard_count]
     )
 
 

@@ -25,14 +25,17 @@ META_FILE = "ldc_jax.json"
 
 
 def save_model(directory: str | Path, model: nnx.Module, *, metadata: dict[str, Any] | None = None) -> Path:
-    """Write ``model``'s state (every ``nnx.Variable``) and ``metadata`` under ``directory``."""
+    """Write ``model``'s state (every ``nnx.Variable``) and ``metadata`` under ``directory``.
+
+    In a multi-process run every process calls it (orbax writes collectively)."""
     directory = Path(directory).resolve()
     directory.mkdir(parents=True, exist_ok=True)
     state = nnx.to_pure_dict(nnx.state(model))
     checkpointer = ocp.StandardCheckpointer()
     checkpointer.save(directory / "state", state, force=True)
     checkpointer.wait_until_finished()
-    (directory / META_FILE).write_text(json.dumps(metadata or {}, indent=2, default=str))
+    if jax.process_index() == 0:  # every process saves the state (collectively); one writes the JSON
+        (directory / META_FILE).write_text(json.dumps(metadata or {}, indent=2, default=str))
     return directory
 
 

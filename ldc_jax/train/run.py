@@ -138,8 +138,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     if stopped_at is not None:
         log.close()
         return {"stopped_at": stopped_at}
-    if jax.process_index() == 0:
-        export_model(workdir / "model", run, state)
+    export_model(workdir / "model", run, state)  # by every process: orbax saves collectively
     result = _evaluate(config, run, state, workdir / "eval", log)
     _keep_best(workdir, run, state, result, int(jax.device_get(state.step)), best)
     log.close()
@@ -164,7 +163,7 @@ def _best_so_far(workdir: Path) -> float:
 def _keep_best(workdir: Path, run: Run, state: ts.TrainState, result: dict, step: int, best: float) -> float:
     """Export the model to ``WORKDIR/best`` when its validation RMSE (per-image mean) improves."""
     rmse = float(result["per_image_mean"]["rmse"])
-    if jax.process_index() == 0 and rmse < best:
+    if rmse < best:  # the same global metrics, so the same decision, in every process
         export_model(workdir / "best", run, state, extra={"rmse": rmse, "step": step})
         return rmse
     return min(best, rmse)
