@@ -281,7 +281,7 @@ def plain_equivalent(config: Any) -> Any | None:
     XLA's cost analysis counts once (``conv_impl="fast_wgrad"``'s ``lax.scan`` over row
     blocks), or ``None`` when there are none to remove. (``use_scan`` also loops, but
     changes the parameters' layout; its FLOPs stay undercounted.)"""
-    if config.model.get("conv_impl", "xla") == "xla":
+    if config.model.conv_impl == "xla":
         return None
     plain = config.copy_and_resolve_references()
     plain.model.conv_impl = "xla"
