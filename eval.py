@@ -26,15 +26,19 @@ _PRED = flags.DEFINE_string("predictions", None, "directory of predicted 16-bit 
 _GT = flags.DEFINE_string("groundtruth", None, "directory of ground-truth 16-bit depth PNGs")
 _IMAGES = flags.DEFINE_string("images", None, "optional RGB images (same names) for the night-aware breakdown")
 _NO_BASELINE = flags.DEFINE_bool("no_baseline", False, "skip the IP-Basic baseline")
+_CACHE = flags.DEFINE_bool("compile_cache", True, "JAX's persistent compilation cache (ldc_jax.compile_cache)")
 
 
 def main(argv: list[str]) -> None:
     del argv
     logging.set_verbosity(logging.WARNING)
     # Imported after flag parsing, so that --help and a bad flag answer before JAX starts up.
+    from ldc_jax.compile_cache import enable_compilation_cache  # noqa: PLC0415
     from ldc_jax.evaluate.predictions import score_folders  # noqa: PLC0415
     from ldc_jax.evaluate.report import comparison_table  # noqa: PLC0415
     from ldc_jax.evaluate.run import evaluate_checkpoint  # noqa: PLC0415
+
+    enable_compilation_cache(_CACHE.value)
 
     if _PRED.value or _GT.value:
         if not (_PRED.value and _GT.value):

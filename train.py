@@ -17,6 +17,7 @@ _COORD = flags.DEFINE_string("coordinator", None, "host:port of process 0 for ja
 _NPROC = flags.DEFINE_integer("num_processes", None, "number of processes for jax.distributed")
 _PID = flags.DEFINE_integer("process_id", None, "this process's index for jax.distributed")
 _DIST = flags.DEFINE_bool("distributed", False, "call jax.distributed.initialize() from the environment")
+_CACHE = flags.DEFINE_bool("compile_cache", True, "JAX's persistent compilation cache (ldc_jax.compile_cache)")
 
 
 def main(argv: list[str]) -> None:
@@ -32,7 +33,10 @@ def main(argv: list[str]) -> None:
             coordinator_address=_COORD.value, num_processes=_NPROC.value, process_id=_PID.value
         )
     # Imported after flag parsing, so that --help and a bad flag answer before JAX starts up.
+    from ldc_jax.compile_cache import enable_compilation_cache  # noqa: PLC0415
     from ldc_jax.train.run import train_and_evaluate  # noqa: PLC0415
+
+    enable_compilation_cache(_CACHE.value)
 
     with input_errors_in_one_line("train.py"):
         train_and_evaluate(_CONFIG.value, _WORKDIR.value)

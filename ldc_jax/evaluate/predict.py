@@ -18,6 +18,7 @@ from absl import flags
 
 from ldc_jax import sharding
 from ldc_jax.cli import parse_command
+from ldc_jax.compile_cache import enable_compilation_cache
 from ldc_jax.data import image_io
 from ldc_jax.data.pipeline import to_model_inputs
 from ldc_jax.evaluate import loop as eval_loop
@@ -51,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
                        "PNG value per metre of --sparse (--output is always written at 256)", flag_values=fv)
     flags.DEFINE_string("color", "", "also write a colour-mapped picture of the prediction here", flag_values=fv)
     flags.DEFINE_bool("flip-tta", False, "average with the prediction of the mirrored input", flag_values=fv)
+    flags.DEFINE_bool("compile-cache", True, "JAX's persistent compilation cache (ldc_jax.compile_cache)",
+                      flag_values=fv)
     a = parse_command(PROG, "Dense depth from one image and its sparse depth.", fv, argv)
     try:
         rgb = image_io.read_rgb(a.image)
@@ -61,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     except (image_io.DataError, FileNotFoundError) as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
+    enable_compilation_cache(a.compile_cache)
     dense = predict_depth(a.checkpoint, rgb, sparse, flip_tta=a.flip_tta)
     image_io.write_depth(a.output, dense)
     if a.color:

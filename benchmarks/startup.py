@@ -1,0 +1,118 @@
+"""Start-up time of the commands, cold and warm: process start to the first train step, and
+``python -m ldc_jax.predict`` on the model that training exported.
+
+    python benchmarks/startup.py [--config configs/demo.py] [--out benchmarks/results/startup.json]
+
+Each run is a fresh process with ``XDG_CACHE_HOME`` pointed at a new directory
+(``JAX_COMPILATION_CACHE_DIR`` removed), so the commands' per-user compilation cache
+(``ldc_jax.compile_cache``) starts empty ("cold"); the second run of each command, in a
+new workdir, finds the first run's entries ("warm"). ``--nocompile_cache`` runs cold
+twice, for comparison. "first step" is process start to the first line of
+``metrics.jsonl`` (written after step 1, with ``train.log_every=1``); "whole" is the
+process's wall time (training 1 step, then the evaluation of ``eval.max_samples``
+images, which compiles too).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks.common import cpu_description, cpu_words, write_results  # noqa: E402
+from ldc_jax.data import image_io  # noqa: E402
+
+
+def _env(cache_home: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(cache_home)
+    env["PYTHONPATH"] = str(ROOT)
+    return env
+
+
+def _timed(args: list[str], env: dict[str, str], *, first_line: Path | None = None) -> dict[str, float]:
+    """Run ``python ARGS`` from the repository root; wall time, and the time until ``first_line``
+    (a file) first holds a line."""
+    start = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, *args], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    first = None
+    while proc.poll() is None:
+        if first is None and first_line is not None and first_line.exists() and first_line.read_text().strip():
+            first = time.perf_counter() - start
+        time.sleep(0.05)
+    whole = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(args)} exited {proc.returncode}: {proc.stderr.read()[-2000:]}")
+    if first is None and first_line is not None and first_line.exists():
+        first = whole
+    return {"whole_s": whole, **({"first_step_s": first} if first_line is not None else {})}
+
+
+def measure(config: str, cache: bool, tmp: Path) -> dict[str, Any]:
+    cache_home = tmp / "cache"
+    env = _env(cache_home)
+    flag = [] if cache else ["--nocompile_cache"]
+    train = {}
+    for label in ("cold", "warm"):
+        work = tmp / f"run_{label}"
+        train[label] = _timed(["train.py", "--config", config, "--workdir", str(work), "--config.train.num_steps=1",
+                               "--config.train.log_every=1", "--config.eval.max_samples=4",
+                               "--config.eval.num_panels=0", *flag], env, first_line=work / "metrics.jsonl")
+    rng = np.random.default_rng(0)
+    image_io.write_rgb(tmp / "rgb.png", rng.integers(0, 80, (128, 224, 3), dtype=np.uint8))
+    image_io.write_depth(tmp / "sparse.png", np.where(rng.random((128, 224)) < 0.05, 20.0, 0.0))
+    predict = {}
+    for label in ("cold", "warm"):
+        predict[label] = _timed(["-m", "ldc_jax.predict", "--checkpoint", str(tmp / "run_cold" / "model"),
+                                 "--image", str(tmp / "rgb.png"), "--sparse", str(tmp / "sparse.png"),
+                                 "--output", str(tmp / f"dense_{label}.png"),
+                                 *([] if cache else ["--nocompile-cache"])], env)
+    return {"train": train, "predict": predict}
+
+
+def markdown(results: dict[str, Any]) -> str:
+    lines = [f"Start-up, `{results['setting']['config']}`, {cpu_words(results['env'])}", "",
+             "| cache | command | cold: first step s | cold: whole s | warm: first step s | warm: whole s |",
+             "|---|---|---:|---:|---:|---:|"]
+    for mode, r in results["rows"].items():
+        for cmd in ("train", "predict"):
+            c, w = r[cmd]["cold"], r[cmd]["warm"]
+            first = lambda d: f"{d['first_step_s']:.1f}" if "first_step_s" in d else "-"  # noqa: E731
+            lines.append(f"| {mode} | {cmd} | {first(c)} | {c['whole_s']:.1f} | {first(w)} | {w['whole_s']:.1f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--config", default="configs/demo.py")
+    p.add_argument("--without-cache", action="store_true", help="also measure with --nocompile_cache")
+    p.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
+    args = p.parse_args(argv)
+    results: dict[str, Any] = {
+        "setting": {"config": args.config},
+        "env": {**cpu_description(), "cpu_count": os.cpu_count(), "host": platform.node()},
+        "rows": {},
+    }
+    for cache in (True, False) if args.without_cache else (True,):
+        with tempfile.TemporaryDirectory() as tmp:
+            results["rows"]["on" if cache else "off"] = measure(args.config, cache, Path(tmp))
+        print(f"  cache {'on' if cache else 'off'} done", flush=True)
+    print(markdown(results))
+    write_results(args.out, results)
+
+
+if __name__ == "__main__":
+    main()
