@@ -11,11 +11,16 @@ twice, for comparison. "first step" is process start to the first line of
 ``metrics.jsonl`` (written after step 1, with ``train.log_every=1``); "whole" is the
 process's wall time (training 1 step, then the evaluation of ``eval.max_samples``
 images, which compiles too).
+
+``--phases`` also splits a train step's start in two fresh processes (cold, then warm,
+sharing one cache directory) into imports, ``build``, ``initial_state``, the first
+batch, tracing and lowering, compiling (a cache hit when warm) and the first run.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import subprocess
@@ -83,6 +88,49 @@ def measure(config: str, cache: bool, tmp: Path) -> dict[str, Any]:
     return {"train": train, "predict": predict}
 
 
+_PHASES = """
+import json, sys, time
+t0 = time.perf_counter()
+import jax
+from configs import {module} as cfg_module
+from ldc_jax import sharding
+from ldc_jax.data.pipeline import TrainAugment, train_dataset
+from ldc_jax.train.run import build, initial_state
+marks = {{"imports": time.perf_counter()}}
+config = cfg_module.get_config()
+run = build(config); marks["build"] = time.perf_counter()
+state = initial_state(config, run); jax.block_until_ready(state); marks["initial_state"] = time.perf_counter()
+data = train_dataset(run.train_source, batch_size=config.train.batch_size,
+                     augment=TrainAugment(config.data.crop_height, config.data.crop_width), seed=0)
+batch = sharding.global_batch(run.mesh, data[0]); marks["first_batch"] = time.perf_counter()
+lowered = run.step.lower(state, batch, jax.random.key(0)); marks["trace_and_lower"] = time.perf_counter()
+compiled = lowered.compile(); marks["compile"] = time.perf_counter()
+jax.block_until_ready(compiled(state, batch, jax.random.key(0))); marks["first_run"] = time.perf_counter()
+prev, out = t0, {{}}
+for name, t in marks.items():
+    out[name] = t - prev
+    prev = t
+print(json.dumps(out))
+"""
+
+
+def measure_phases(config: str, tmp: Path) -> dict[str, dict[str, float]]:
+    """Seconds per start-up phase of one train step, cold and then warm (one cache directory)."""
+    module = Path(config).stem
+    if Path(config).parent.name != "configs":
+        raise SystemExit(f"--phases takes a config under configs/, got {config}")
+    env = {**_env(tmp / "cache"), "JAX_COMPILATION_CACHE_DIR": str(tmp / "cache" / "jax"),
+           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.5"}
+    phases = {}
+    for label in ("cold", "warm"):
+        proc = subprocess.run([sys.executable, "-c", _PHASES.format(module=module)], cwd=ROOT, env=env,
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise SystemExit(f"the phase run exited {proc.returncode}: {proc.stderr[-2000:]}")
+        phases[label] = json.loads(proc.stdout.strip().splitlines()[-1])
+    return phases
+
+
 def markdown(results: dict[str, Any]) -> str:
     lines = [f"Start-up, `{results['setting']['config']}`, {cpu_words(results['env'])}", "",
              "| cache | command | cold: first step s | cold: whole s | warm: first step s | warm: whole s |",
@@ -92,6 +140,11 @@ def markdown(results: dict[str, Any]) -> str:
             c, w = r[cmd]["cold"], r[cmd]["warm"]
             first = lambda d: f"{d['first_step_s']:.1f}" if "first_step_s" in d else "-"  # noqa: E731
             lines.append(f"| {mode} | {cmd} | {first(c)} | {c['whole_s']:.1f} | {first(w)} | {w['whole_s']:.1f} |")
+    if "phases" in results:
+        names = list(results["phases"]["cold"])
+        lines += ["", f"| train step | {' | '.join(names)} | sum |", "|---|" + "---:|" * (len(names) + 1)]
+        for label, row in results["phases"].items():
+            lines.append(f"| {label} | {' | '.join(f'{row[n]:.1f}' for n in names)} | {sum(row.values()):.1f} |")
     return "\n".join(lines)
 
 
@@ -99,6 +152,7 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--config", default="configs/demo.py")
     p.add_argument("--without-cache", action="store_true", help="also measure with --nocompile_cache")
+    p.add_argument("--phases", action="store_true", help="also split a train step's start-up into phases")
     p.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
     results: dict[str, Any] = {
@@ -110,6 +164,9 @@ def main(argv: list[str] | None = None) -> None:
         with tempfile.TemporaryDirectory() as tmp:
             results["rows"]["on" if cache else "off"] = measure(args.config, cache, Path(tmp))
         print(f"  cache {'on' if cache else 'off'} done", flush=True)
+    if args.phases:
+        with tempfile.TemporaryDirectory() as tmp:
+            results["phases"] = measure_phases(args.config, Path(tmp))
     print(markdown(results))
     write_results(args.out, results)
 
