@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+import warnings
 
 import numpy as np
 import pytest
@@ -154,3 +155,14 @@ def test_cli_writes_the_kitti_layout(tmp_path, capsys):
             np.testing.assert_array_equal(back > 0, ex[key] > 0)
     preview = read_rgb(root / "preview.png")
     assert preview.shape[1] == 4 * 384 and preview.shape[0] > 2 * 256
+
+
+@pytest.mark.parametrize("size", [(8, 8), (16, 16), (12, 40)])
+def test_the_smallest_sizes_the_config_accepts_render(size):
+    """Down to the 8x8 minimum: a lamp in view must not shrink its glare window to nothing."""
+    cfg = S.SyntheticNightConfig.for_size(*size)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no division by zero, no NaN arithmetic
+        for i in range(6):
+            ex = S.render(i, 0, "train", cfg)
+            assert ex.rgb.shape == (*size, 3) and np.isfinite(ex.gt).all()

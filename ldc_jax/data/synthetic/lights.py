@@ -164,7 +164,7 @@ def _glare(rad: np.ndarray, cfg: SyntheticNightConfig, sc: _Scene, s: np.ndarray
         peak = float(amp.max())
         sig_c = (0.8 + min(2.5, 0.3 * math.sqrt(peak))) * scale
         sig_t = (4.0 + min(12.0, 1.5 * math.sqrt(peak))) * scale
-        rw = int(min(160 * scale, max(3 * sig_c, 6 * sig_t)))
+        rw = max(1, int(min(160 * scale, max(3 * sig_c, 6 * sig_t))))  # >= 1: tiny images have glare too
         v0, v1, u0, u1 = max(iv - rw, 0), min(iv + rw + 1, H), max(iu - rw, 0), min(iu + rw + 1, W)
         if v1 <= v0 or u1 <= u0:
             continue
