@@ -18,9 +18,10 @@ from flax import nnx
 
 from ldc_jax.losses import ldcnet_loss
 from ldc_jax.models import layers
+from ldc_jax.models.functional import abstract_model
 from ldc_jax.models.fusion import IAICDFusion, IlluminationGates, PositionAttention
 from ldc_jax.models.ldcnet import PRESETS, LDCNet, LDCNetConfig, count_params, preset
-from ldc_jax.models.summary import TOTAL, abstract_model, format_table, param_table
+from ldc_jax.models.summary import TOTAL, format_table, param_table
 from tests.reference_ops import assert_trees_close
 
 OFFICIAL_PARAMS_BC16 = 22_917_190

@@ -19,7 +19,8 @@ from absl import flags
 from flax import nnx
 
 from ldc_jax.cli import exit_with, parse_command
-from ldc_jax.models.ldcnet import PRESETS, LDCNet, count_params, preset
+from ldc_jax.models.functional import abstract_model
+from ldc_jax.models.ldcnet import PRESETS, count_params, preset
 
 TOTAL = "total"
 
@@ -71,11 +72,6 @@ def format_table(rows: Sequence[tuple[str, int]]) -> str:
         share = 100.0 * n / total if total else 0.0
         lines.append(f"| {label:<{width}} | {n:>12,} | {share:>6.2f}% |")
     return "\n".join(lines)
-
-
-def abstract_model(config: Any) -> LDCNet:
-    """The model with abstract arrays (``nnx.eval_shape``): shapes only, instant."""
-    return nnx.eval_shape(lambda: LDCNet(config, rngs=nnx.Rngs(0)))
 
 
 def _parse_value(text: str) -> Any:
