@@ -111,7 +111,7 @@ def parse_flags(argv: list[str], flag_values: flags.FlagValues = flags.FLAGS) ->
         given = _config_file(argv)
         message = f"{f'--config={given}' if given else 'the default --config'}: {last_line(e) or e}"
     except flags.Error as e:
-        message = f"{' '.join(str(e).split())} (--help lists the flags)"  # absl lists missing flags one a line
+        message = f"{' '.join(str(e).split())} (--help lists the flags)"  # absl lists missing flags one per line
     except (KeyError, AttributeError) as e:  # ml_collections: an override of a field that is not there
         if isinstance(e, AttributeError) and "get_config" in str(e):
             exit_with(program, f"--config={_config_file(argv) or '(default)'}: the file defines no get_config()")
