@@ -40,7 +40,10 @@ def init_variables(cfg: LDCNetConfig, seed: int, *, out_shardings: Any = None) -
 
 
 def make_eval_forward(graphdef: nnx.GraphDef) -> Callable[[Any, Any, Batch], dict[str, Any]]:
-    """``forward(params, batch_stats, batch) -> model outputs`` in eval mode (running statistics)."""
+    """``forward(params, batch_stats, batch) -> model outputs`` in eval mode (running statistics).
+
+    ``batch``: ``rgb`` (N, H, W, 3) in [0, 1], ``gray`` (N, H, W, 1), ``sparse`` (N, H, W, 1) metres;
+    the outputs are LDCNet's dict (``depth`` (N, H, W, 1) metres, ``illumination``, ...)."""
 
     def forward(params, batch_stats, batch):
         model = nnx.merge(graphdef, params, batch_stats)
