@@ -39,8 +39,8 @@ import numpy as np
 
 from ldc_jax.cli import define_config_file, parse_flags
 from ldc_jax.data.sources import make_source
-from ldc_jax.evaluate import loop as eval_loop
 from ldc_jax.evaluate import run as eval_run
+from ldc_jax.evaluate.report import json_safe
 from ldc_jax.models.functional import abstract_model
 from ldc_jax.models.ldcnet import PRESETS, count_params
 from ldc_jax.train import run as train_run
@@ -284,7 +284,7 @@ def run_experiments(config: Any, workdir: str | Path, *, log=print) -> dict[str,
             baselines = json.loads(bl_path.read_text())
         else:
             source = make_source(config.data, "test", seed=config.seed)
-            baselines = eval_loop._json_safe(eval_run.evaluate_baselines(config, source))
+            baselines = json_safe(eval_run.evaluate_baselines(config, source))
             bl_path.write_text(json.dumps(baselines, indent=2))
 
     summary = summarise(rows, seeds, runs_dir, params, total_steps)

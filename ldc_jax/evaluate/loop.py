@@ -22,6 +22,7 @@ from ldc_jax import sharding
 from ldc_jax.data import image_io
 from ldc_jax.data.pipeline import Source, eval_batches
 from ldc_jax.evaluate import panels
+from ldc_jax.evaluate.report import json_safe
 from ldc_jax.metrics.depth import DepthMetrics, format_markdown
 
 
@@ -38,18 +39,6 @@ def make_predict(forward: Callable, *, flip_tta: bool) -> Callable:
         return {k: out[k] for k in ("depth", "illumination", "enhanced")}
 
     return predict
-
-
-def _json_safe(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, (float, np.floating)) and not math.isfinite(float(x)):
-        return str(float(x))
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
 
 
 def evaluate(
@@ -113,7 +102,7 @@ def evaluate(
     result = metrics.result()
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "metrics.json").write_text(json.dumps(_json_safe(result), indent=2))
+        (out_dir / "metrics.json").write_text(json.dumps(json_safe(result), indent=2))
         (out_dir / "metrics.md").write_text(format_markdown(result))
     return result
 

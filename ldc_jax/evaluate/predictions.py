@@ -21,7 +21,6 @@ on one line to stderr and exits with status 2.
 from __future__ import annotations
 
 import json
-import math
 import struct
 import sys
 import zlib
@@ -32,6 +31,7 @@ from absl import flags
 
 from ldc_jax.cli import parse_command
 from ldc_jax.data.image_io import KITTI_DEPTH_SCALE, DataError, gray_of, read_depth, read_rgb
+from ldc_jax.evaluate.report import json_safe
 from ldc_jax.metrics.depth import (
     DEFAULT_BRIGHT_THRESHOLD,
     DEFAULT_DARK_THRESHOLD,
@@ -188,17 +188,6 @@ def evaluate_prediction_dirs(
     return result
 
 
-def _json_safe(obj):
-    """Non-finite floats as the strings "inf", "-inf", "nan" so the JSON stays strict."""
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return "nan" if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
-    return obj
-
-
 def score_folders(
     predictions: Path,
     groundtruth: Path,
@@ -224,7 +213,7 @@ def score_folders(
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         saved = to_kitti_units(result) if units == "kitti" else result
-        (out / "metrics.json").write_text(json.dumps(_json_safe(saved), indent=2, allow_nan=False) + "\n")
+        (out / "metrics.json").write_text(json.dumps(json_safe(saved), indent=2, allow_nan=False) + "\n")
         (out / "metrics.md").write_text(text)
     return text
 

@@ -3,12 +3,29 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 from ldc_jax.metrics.depth import format_markdown
+
+
+def json_safe(x: Any) -> Any:
+    """``x`` with NumPy scalars as Python numbers and non-finite floats as the strings
+    "nan", "inf", "-inf", so that the JSON stays strict."""
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, (float, np.floating)) and not math.isfinite(float(x)):
+        return str(float(x))
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
 
 _COLUMNS = ("rmse", "mae", "irmse", "imae", "absrel", "delta1")
 

@@ -14,6 +14,7 @@ from ldc_jax.data.pipeline import eval_batches
 from ldc_jax.data.sources import make_source
 from ldc_jax.evaluate import loop as eval_loop
 from ldc_jax.evaluate import report
+from ldc_jax.evaluate.report import json_safe
 from ldc_jax.metrics.depth import DepthMetrics
 from ldc_jax.models import checkpoint, functional
 
@@ -58,7 +59,7 @@ def evaluate_checkpoint(config: Any, checkpoint_dir: str | Path, out_dir: str | 
         results.update(evaluate_baselines(config, source))
     if jax.process_index() == 0:
         (out_dir / "comparison.json").write_text(json.dumps(
-            {k: eval_loop._json_safe(v["per_image_mean"]) for k, v in results.items()}, indent=2))
+            {k: json_safe(v["per_image_mean"]) for k, v in results.items()}, indent=2))
         notes = [
             f"Checkpoint: `{checkpoint_dir}`. Test split: {len(source)} images of `{config.data.name}` "
             f"({config.data.height} x {config.data.width}). Device: {jax.devices()[0].device_kind}.",
