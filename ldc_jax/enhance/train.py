@@ -187,7 +187,7 @@ def train(config: Any, workdir: str | Path) -> dict[str, Any]:
         )
     finally:
         ckpt.close()
-    if stopped_at is None and jax.process_index() == 0:
+    if stopped_at is None:  # every process: orbax saves collectively (save_model writes the JSON once)
         export(workdir / "model", graphdef_eval, state, config)
         on_eval(state, int(jax.device_get(state.step)))
         log.info(f"exported the test-time network to {workdir / 'model'}")
