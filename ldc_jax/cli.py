@@ -58,10 +58,16 @@ def _config_file(argv: Sequence[str]) -> str | None:
     return None
 
 
+def print_error(program: str, message: object, status: int) -> int:
+    """Print ``PROGRAM: error: MESSAGE`` to stderr (one line) and return ``status``, for a
+    ``main`` that returns its exit status."""
+    print(f"{program}: error: {message}", file=sys.stderr)
+    return status
+
+
 def exit_with(program: str, message: str, status: int = 2) -> NoReturn:
     """Print ``PROGRAM: error: MESSAGE`` to stderr and exit with ``status``."""
-    print(f"{program}: error: {message}", file=sys.stderr)
-    sys.exit(status)
+    sys.exit(print_error(program, message, status))
 
 
 @contextlib.contextmanager
@@ -143,4 +149,4 @@ def parse_command(program: str, description: str, flag_values: flags.FlagValues,
 
 
 __all__ = ["config_override_error", "define_config_file", "exit_with", "input_errors_in_one_line", "last_line",
-           "parse_command", "parse_flags"]
+           "parse_command", "parse_flags", "print_error"]

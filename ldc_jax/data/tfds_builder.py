@@ -60,7 +60,7 @@ except ImportError as e:  # pragma: no cover - depends on the environment
 
 from absl import flags
 
-from ldc_jax.cli import parse_command
+from ldc_jax.cli import parse_command, print_error
 from ldc_jax.data import synthetic
 from ldc_jax.data.image_io import DataError, check_example, gray_of
 from ldc_jax.data.readers import open_dataset
@@ -340,8 +340,7 @@ def main(argv: list[str] | None = None) -> int:
                             num=args.num, seed=args.seed, height=args.height, width=args.width,
                             overwrite=args.overwrite, **options)
     except (DataError, FileExistsError, ValueError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 1
+        return print_error(PROG, e, 1)
     config = args.config_name or args.name
     for split in args.split or ["train"]:
         src = open_tfds(args.out, split, config_name=config)

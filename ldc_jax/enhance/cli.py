@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 from absl import flags
 
-from ldc_jax.cli import define_config_file, exit_with, parse_command, parse_flags
+from ldc_jax.cli import define_config_file, exit_with, parse_command, parse_flags, print_error
 from ldc_jax.data.image_io import DataError
 from ldc_jax.enhance import compare
 from ldc_jax.enhance.inference import run
@@ -41,8 +41,7 @@ def _run_main(argv: Sequence[str]) -> int:
     try:
         run(args.weights, args.input, args.output)
     except (DataError, ConversionError, FileNotFoundError, ImportError) as e:
-        print(f"{PROG} run: error: {e}", file=sys.stderr)
-        return 1
+        return print_error(f"{PROG} run", e, 1)
     return 0
 
 
@@ -58,8 +57,7 @@ def _train_main(argv: Sequence[str]) -> int:
     try:
         train(fv.config, fv.workdir)
     except DataError as e:  # an unusable image folder: one line naming it, no traceback
-        print(f"{PROG} train: error: {e}", file=sys.stderr)
-        return 1
+        return print_error(f"{PROG} train", e, 1)
     return 0
 
 

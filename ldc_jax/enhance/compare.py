@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 from absl import flags
 
-from ldc_jax.cli import exit_with, parse_command
+from ldc_jax.cli import exit_with, parse_command, print_error
 from ldc_jax.data.image_io import DataError, read_rgb, to_float, to_uint8
 from ldc_jax.data.images import ImageFolderSource, SyntheticNightImages
 from ldc_jax.enhance.inference import enhance_image, load_weights
@@ -191,8 +191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sets = datasets(args.synthetic, hw, args.folder, args.seed)
         results = compare(methods, sets)
     except (DataError, ConversionError, FileNotFoundError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 1
+        return print_error(PROG, e, 1)
     out.mkdir(parents=True, exist_ok=True)
     table = markdown(results)
     (out / "compare.md").write_text(table)

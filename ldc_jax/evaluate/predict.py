@@ -17,7 +17,7 @@ import numpy as np
 from absl import flags
 
 from ldc_jax import sharding
-from ldc_jax.cli import parse_command
+from ldc_jax.cli import parse_command, print_error
 from ldc_jax.compile_cache import enable_compilation_cache
 from ldc_jax.data import image_io
 from ldc_jax.data.pipeline import to_model_inputs
@@ -62,8 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             raise image_io.DataError(f"{a.sparse}: {sparse.shape[1]}x{sparse.shape[0]} but {a.image} is {rgb.shape[1]}x{rgb.shape[0]}")
         checkpoint.read_metadata(a.checkpoint)  # before compiling anything
     except (image_io.DataError, FileNotFoundError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
+        return print_error(PROG, e, 2)
     enable_compilation_cache(a.compile_cache)
     dense = predict_depth(a.checkpoint, rgb, sparse, flip_tta=a.flip_tta)
     image_io.write_depth(a.output, dense)

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from absl import flags
 
-from ldc_jax.cli import parse_command
+from ldc_jax.cli import parse_command, print_error
 from ldc_jax.data.image_io import KITTI_DEPTH_SCALE, DataError, gray_of, read_depth, read_rgb
 from ldc_jax.evaluate.report import json_safe
 from ldc_jax.metrics.depth import (
@@ -253,8 +253,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     except (DataError, ValueError, OSError) as e:
         message = " ".join(str(e).split())
-        print(f"{PROG}: error: {message}", file=sys.stderr)
-        return 2
+        return print_error(PROG, message, 2)
     print(text, end="")
     return 0
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import re
-import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -30,7 +29,7 @@ import numpy as np
 from absl import flags
 from flax import nnx
 
-from ldc_jax.cli import last_line, parse_command
+from ldc_jax.cli import last_line, parse_command, print_error
 from ldc_jax.models import checkpoint
 from ldc_jax.models.enhancer import SCITestModel, sci_enhancer, sci_test_model
 from ldc_jax.models.layers import BatchNorm, Conv, ConvTranspose, PReLU
@@ -335,8 +334,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         model = load_released_ldcnet(args.input) if args.model == "ldcnet" else load_released_sci(args.input)
     except (ConversionError, FileNotFoundError, ImportError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
+        return print_error(PROG, e, 2)
     meta = {"source": str(args.input), "model": args.model}
     if args.model == "ldcnet":
         meta["model_config"] = dataclasses.asdict(model.config)

@@ -7,11 +7,9 @@ re-export ``main`` without importing ``__main__``.)
 
 from __future__ import annotations
 
-import sys
-
 from absl import flags
 
-from ldc_jax.cli import parse_command
+from ldc_jax.cli import parse_command, print_error
 from ldc_jax.data.synthetic.config import SyntheticNightConfig
 from ldc_jax.data.synthetic.dataset import write_dataset
 from ldc_jax.data.synthetic.samples import SPLIT_IDS
@@ -39,7 +37,6 @@ def main(argv: list[str] | None = None) -> int:
         root = write_dataset(args.out, args.num, args.split, args.seed, cfg, args.start,
                              args.preview)
     except (ValueError, OSError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
+        return print_error(PROG, e, 2)
     print(f"wrote {args.num} samples to {root}")
     return 0
