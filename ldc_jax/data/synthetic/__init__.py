@@ -84,18 +84,32 @@ sample. ``generate`` returns the common example format of
 
 writes the KITTI depth-completion layout (see ``main``).
 
+Clips for self-supervised depth estimation (``clips``): consecutive views of one
+street along a smooth ego trajectory (forward 0.3-1.5 m a frame, a slow turn, a bounce
+of a few centimetres; no pitch, which the separable ray bundle cannot take), with
+moving cars in about half the clips, each view rendered by night and by day with
+exact depth, the intrinsics and the camera-to-world pose of every frame.
+``render_clip(clip, seed, split, frames)`` renders one; ``SyntheticClipSource`` serves
+them to grain; ``write_clips`` writes them in the STEPS/RNW RobotCar layout, which
+``ldc_jax.data.video.RobotCarSequences`` reads:
+
+    python -m ldc_jax.data.synthetic --task estimation --out DIR --clips N --frames K --split train --seed S
+
 Files: ``config`` (``SyntheticNightConfig``), ``scene`` (materials, ``_layout``),
 ``raycast`` (``_Rays``, ``_cast``), ``sensor`` (camera rays, vignette, noise, tone map;
 LiDAR scan; ground-truth mask), ``lights`` (point-light irradiance, glare), ``shading``
 (textures, ``_shade``), ``samples`` (``render``, ``generate``), ``preview``
 (``colour_depth``, ``preview_grid``), ``dataset`` (``SyntheticNightSource``,
-``write_dataset``), ``cli`` (``main``) and ``__main__``; this module re-exports the
-public names.
+``write_dataset``), ``clips`` (``Trajectory``, ``render_clip``, ``relative_pose``),
+``clip_dataset`` (``SyntheticClipSource``, ``write_clips``), ``cli`` (``main``) and
+``__main__``; this module re-exports the public names.
 """
 
 from __future__ import annotations
 
 from ldc_jax.data.synthetic.cli import main
+from ldc_jax.data.synthetic.clip_dataset import SyntheticClipSource, write_clips
+from ldc_jax.data.synthetic.clips import SyntheticClip, Trajectory, relative_pose, render_clip
 from ldc_jax.data.synthetic.config import SyntheticNightConfig
 from ldc_jax.data.synthetic.dataset import SyntheticNightSource, write_dataset
 from ldc_jax.data.synthetic.preview import colour_depth, preview_grid
@@ -124,7 +138,8 @@ from ldc_jax.data.synthetic.scene import (
 
 __all__ = [
     "CAR", "CLUTTER", "FACADE", "FACE_CYLINDER", "FACE_SPHERE", "FOLIAGE", "GLASS", "LAMP",
-    "METAL", "ROAD", "SIDEWALK", "SKY", "SPLIT_IDS", "SyntheticNightConfig",
-    "SyntheticNightSource", "SyntheticSample", "TRUNK", "TYRE", "colour_depth", "generate",
-    "main", "preview_grid", "render", "sample_name", "write_dataset",
+    "METAL", "ROAD", "SIDEWALK", "SKY", "SPLIT_IDS", "SyntheticClip", "SyntheticClipSource",
+    "SyntheticNightConfig", "SyntheticNightSource", "SyntheticSample", "TRUNK", "TYRE",
+    "Trajectory", "colour_depth", "generate", "main", "preview_grid", "relative_pose", "render",
+    "render_clip", "sample_name", "write_clips", "write_dataset",
 ]

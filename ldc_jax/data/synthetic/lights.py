@@ -33,8 +33,9 @@ def _tile_reduce(a: np.ndarray, op, fill: float) -> np.ndarray:
 def _tile_bounds(cam: _Rays, s: np.ndarray, sky: np.ndarray):
     """Per 16x16 tile, a bounding box of its visible surface points: lo, hi (3, tiles_y, tiles_x).
 
-    From the tile's depth range and its rays (P = s * (dx, dy, 1)); an all-sky tile is
-    empty (lo > hi).
+    From the tile's depth range and its rays (P = o + s * (dx, dy, dz), each
+    component monotonic across a tile, so its extremes are at the corners); an
+    all-sky tile is empty (lo > hi).
     """
     smin = _tile_reduce(s, np.minimum, np.inf)
     s0 = s.copy()
@@ -45,10 +46,17 @@ def _tile_bounds(cam: _Rays, s: np.ndarray, sky: np.ndarray):
     cols = np.arange(tw) * _TILE
     rows = np.arange(th) * _TILE
     H, W = s.shape
-    dxa, dxb = cam.dx[cols][None, :], cam.dx[np.minimum(cols + _TILE - 1, W - 1)][None, :]
-    dya, dyb = cam.dy[rows][:, None], cam.dy[np.minimum(rows + _TILE - 1, H - 1)][:, None]
-    lo = np.stack([np.minimum(smin * dxa, smax * dxa), np.minimum(smin * dya, smax * dya), smin])
-    hi = np.stack([np.maximum(smin * dxb, smax * dxb), np.maximum(smin * dyb, smax * dyb), smax])
+    last_c, last_r = np.minimum(cols + _TILE - 1, W - 1), np.minimum(rows + _TILE - 1, H - 1)
+    lo, hi = [], []
+    for k, (d, a, b) in enumerate(((cam.dx, cols, last_c), (cam.dy, rows, last_r),
+                                   (cam.dz, cols, last_c))):
+        da, db = (d[a][None, :], d[b][None, :]) if k != 1 else (d[a][:, None], d[b][:, None])
+        corners = [smin * da, smax * da, smin * db, smax * db]
+        lo.append(np.minimum.reduce(corners) + cam.o[k])
+        hi.append(np.maximum.reduce(corners) + cam.o[k])
+    lo, hi = np.stack(lo), np.stack(hi)
+    empty = smax < smin
+    lo[:, empty], hi[:, empty] = np.inf, -np.inf
     return lo, hi
 
 
@@ -135,7 +143,8 @@ def _accumulate_lights(E, sc: _Scene, cam: _Rays, Px, Py, Pz, Nx, Ny, Nz, s, sky
             E[ch][sl] += tmp
 
 
-def _glare(rad: np.ndarray, cfg: SyntheticNightConfig, sc: _Scene, s: np.ndarray) -> np.ndarray:
+def _glare(rad: np.ndarray, cfg: SyntheticNightConfig, sc: _Scene, s: np.ndarray,
+           cam: _Rays) -> np.ndarray:
     """Add lens glare around the visible light sources (in place); return their pixel positions.
 
     A source of strength I at depth z has apparent brightness A = 200 I / z^2 (in
@@ -152,7 +161,7 @@ def _glare(rad: np.ndarray, cfg: SyntheticNightConfig, sc: _Scene, s: np.ndarray
     scale = f / 440.0
     f32 = np.float32
     out = []
-    for (x, y, z), rgb in zip(sc.glare_pos, sc.glare_rgb):
+    for (x, y, z), rgb in zip(cam.to_camera(sc.glare_pos), sc.glare_rgb):
         if z < 0.5:
             continue
         u, v = cx + f * x / z, cy + f * y / z

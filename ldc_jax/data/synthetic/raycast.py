@@ -27,11 +27,14 @@ class _Rays:
     """A separable ray bundle: ray (r, c) is ``o + s * (dx[c], dy[r], dz[c])``, dz > 0.
 
     ``dx / dz`` increases with c and ``dy`` with r, so the window of rows and
-    columns that can hit an axis-aligned box is two binary searches.
+    columns that can hit an axis-aligned box is two binary searches. A camera
+    bundle turned by ``yaw`` (radians, about the y axis: rotating +z towards +x)
+    is still separable, and its ray parameter is still the camera's depth.
     """
 
-    def __init__(self, origin, dx, dy, dz):
+    def __init__(self, origin, dx, dy, dz, yaw: float = 0.0):
         self.o = tuple(float(t) for t in origin)
+        self.yaw = float(yaw)
         self.dx = np.asarray(dx, np.float32)
         self.dy = np.asarray(dy, np.float32)
         self.dz = np.asarray(dz, np.float32)
@@ -39,6 +42,12 @@ class _Rays:
         self.dy64 = self.dy.astype(np.float64)
         self.dz_min = float(self.dz.min())
         self.dz_max = float(self.dz.max())
+
+    def to_camera(self, points: np.ndarray) -> np.ndarray:
+        """World points (N, 3) in the frame of a camera bundle (x right, y down, z forward)."""
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        d = np.asarray(points, np.float64) - np.asarray(self.o)
+        return np.stack([c * d[:, 0] - s * d[:, 2], d[:, 1], s * d[:, 0] + c * d[:, 2]], 1)
 
     @property
     def shape(self) -> tuple[int, int]:

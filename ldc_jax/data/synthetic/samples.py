@@ -66,7 +66,7 @@ def render(index: int, seed: int = 0, split: str = "train",
     du, dv = (int(t) for t in rng.integers(0, 2 * m + 1, 2))
     gmask = mask[dv:dv + cfg.height, du:du + cfg.width] & valid
     gt = np.where(gmask, depth, np.float32(0)).astype(np.float32)
-    rgb, day, mat, luv = _shade(rng, cfg, sc, cam, s, pid, face)
+    rgb, day, mat, luv, _ = _shade(rng, cfg, sc, cam, s, pid, face)
     return SyntheticSample(rgb=rgb, day_rgb=day, sparse=sparse[..., None], gt=gt[..., None],
                            depth=depth, material=mat, lights_uv=luv, name=sample_name(index, seed))
 

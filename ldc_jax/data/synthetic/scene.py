@@ -24,7 +24,13 @@ _MAX_PRIMS = 255  # primitive ids are uint8 (cv2.LUT gathers)
 
 
 class _Scene:
-    """Primitives and lights of one layout, as arrays (built by ``_Builder``)."""
+    """Primitives and lights of one layout, as arrays (built by ``_Builder``).
+
+    ``box_group``, ``light_group`` and ``glare_group`` name the car each box, light and
+    glare source belongs to (0: none) and ``group_lane`` that car's lane direction (+1
+    with the ego car, -1 oncoming, 0 parked; index 0 unused), so that a clip can move
+    the cars; ``ego_light`` is the index of the ego car's headlight cone (-1: none).
+    """
 
 
 class _Builder:
@@ -33,12 +39,22 @@ class _Builder:
         self.lights: list[tuple] = []
         self.glare: list[tuple] = []
         self.marks: list[tuple] = []
+        self.group = 0  # the car being built (0: none)
+        self.group_lane = [0]
+        self.ego_light = -1
+
+    def begin_car(self, lane: int) -> None:
+        self.group = len(self.group_lane)
+        self.group_lane.append(lane)
+
+    def end_car(self) -> None:
+        self.group = 0
 
     def _add(self, kind, geom, mat, col, par, emit):
         p = np.zeros(_NPAR)
         p[: len(par)] = par
         self.prims.append((kind, np.asarray(geom, np.float64), mat, np.asarray(col, np.float64), p,
-                           np.asarray(emit, np.float64)))
+                           np.asarray(emit, np.float64), self.group))
 
     def box(self, x0, x1, y0, y1, z0, z1, mat, col, par=(), emit=(0, 0, 0)):
         self._add(0, (x0, y0, z0, x1, y1, z1), mat, col, par, emit)
@@ -51,10 +67,11 @@ class _Builder:
 
     def light(self, pos, rgb, radius, axis=(0, 0, 1), cos_outer=-2.0, cos_inner=-1.0):
         a = np.asarray(axis, np.float64)
-        self.lights.append((pos, rgb, radius, a / np.linalg.norm(a), cos_outer, cos_inner))
+        self.lights.append((pos, rgb, radius, a / np.linalg.norm(a), cos_outer, cos_inner,
+                            self.group))
 
     def flare(self, pos, rgb):
-        self.glare.append((pos, rgb))
+        self.glare.append((pos, rgb, self.group))
 
     def build(self, env: dict) -> _Scene:
         sc = _Scene()
@@ -69,7 +86,7 @@ class _Builder:
         if n - 1 > _MAX_PRIMS:
             raise RuntimeError(f"layout has {n - 1} primitives, at most {_MAX_PRIMS} are supported")
         kinds = np.array([p[0] for p in prims], np.int64)
-        for i, (kind, g, mat, col, par, emit) in enumerate(prims, start=1):
+        for i, (kind, g, mat, col, par, emit, _) in enumerate(prims, start=1):
             sc.mat[i] = mat
             sc.col[:, i] = col
             sc.par[i] = par
@@ -90,15 +107,20 @@ class _Builder:
         sc.boxes = np.array(geoms[:nb], np.float64).reshape(-1, 6)
         sc.cyls = np.array(geoms[nb:nb + nc], np.float64).reshape(-1, 5)
         sc.sphs = np.array(geoms[nb + nc:], np.float64).reshape(-1, 4)
+        sc.box_group = np.array([p[6] for p in prims[:nb]], np.int64)
         nl = len(self.lights)
         sc.light_pos = np.array([lt[0] for lt in self.lights], np.float64).reshape(nl, 3)
         sc.light_rgb = np.array([lt[1] for lt in self.lights], np.float64).reshape(nl, 3)
         sc.light_radius = np.array([lt[2] for lt in self.lights], np.float64)
         sc.light_axis = np.array([lt[3] for lt in self.lights], np.float64).reshape(nl, 3)
         sc.light_cos = np.array([(lt[4], lt[5]) for lt in self.lights], np.float64).reshape(nl, 2)
+        sc.light_group = np.array([lt[6] for lt in self.lights], np.int64)
+        sc.ego_light = self.ego_light
         ng = len(self.glare)
         sc.glare_pos = np.array([g[0] for g in self.glare], np.float64).reshape(ng, 3)
         sc.glare_rgb = np.array([g[1] for g in self.glare], np.float64).reshape(ng, 3)
+        sc.glare_group = np.array([g[2] for g in self.glare], np.int64)
+        sc.group_lane = np.array(self.group_lane, np.int64)
         sc.marks = self.marks
         sc.env = env
         return sc
@@ -142,8 +164,10 @@ def _environment(rng: np.random.Generator) -> dict:
     }
 
 
-def _car(b: _Builder, rng, h, cx, z0, facing_camera_lights, van=False):
-    """A car: body, cabin (glass), two axle boxes; lights 1: headlights, 2: taillights, 0: off."""
+def _car(b: _Builder, rng, h, cx, z0, facing_camera_lights, van=False, lane=0):
+    """A car: body, cabin (glass), two axle boxes; lights 1: headlights, 2: taillights, 0: off;
+    ``lane`` its direction of travel (+1 with the ego car, -1 oncoming, 0 parked)."""
+    b.begin_car(lane)
     length = rng.uniform(4.6, 5.6) if van else rng.uniform(3.8, 4.8)
     hw = rng.uniform(0.95, 1.05) if van else rng.uniform(0.85, 0.95)
     top = rng.uniform(1.9, 2.4) if van else rng.uniform(0.95, 1.1)
@@ -173,6 +197,7 @@ def _car(b: _Builder, rng, h, cx, z0, facing_camera_lights, van=False):
         for sx in (-1, 1):
             b.flare((cx + sx * (hw - 0.25), ylamp, z0 - 0.02),
                     1.2 * k * np.array([1.0, 0.06, 0.02]))
+    b.end_car()
 
 
 def _layout(rng: np.random.Generator, cfg: SyntheticNightConfig) -> _Scene:
@@ -184,6 +209,7 @@ def _layout(rng: np.random.Generator, cfg: SyntheticNightConfig) -> _Scene:
 
     # Ego headlights: a wide cone ahead and slightly down.
     if rng.random() < 0.9:
+        b.ego_light = len(b.lights)
         b.light((0.0, h - 0.7, 1.5), rng.uniform(120, 260) * np.array([1.0, 0.97, 0.92]), 40.0,
                 axis=(0, 0.12, 1), cos_outer=0.84, cos_inner=0.99)
 
@@ -279,7 +305,7 @@ def _layout(rng: np.random.Generator, cfg: SyntheticNightConfig) -> _Scene:
         b.box(-150, 150, h - height, h + 0.01, ze, ze + 20, FACADE, col, par=par)
 
     # Cars: ahead in own lanes (taillights), oncoming (headlights), parked (off).
-    def lane_cars(xc, z_lo, z_hi, lights, nmax):
+    def lane_cars(xc, z_lo, z_hi, lights, nmax, lane):
         n = int(rng.integers(0, nmax + 1))
         zs = np.sort(rng.uniform(z_lo, z_hi, n))
         last = -1e9
@@ -287,15 +313,16 @@ def _layout(rng: np.random.Generator, cfg: SyntheticNightConfig) -> _Scene:
             if zc - last < 8.0:
                 continue
             last = zc
-            _car(b, rng, h, xc + rng.uniform(-0.3, 0.3), zc, lights, van=rng.random() < 0.12)
+            _car(b, rng, h, xc + rng.uniform(-0.3, 0.3), zc, lights, van=rng.random() < 0.12,
+                 lane=lane)
 
     for i, xc in enumerate(lanes_own):
-        lane_cars(xc, 7.0 if i == k else 4.0, 70.0, 2, 2)
+        lane_cars(xc, 7.0 if i == k else 4.0, 70.0, 2, 2, 1)
     for xc in lanes_on:
-        lane_cars(xc, 4.0, 80.0, 1 if rng.random() < 0.95 else 0, 2)
+        lane_cars(xc, 4.0, 80.0, 1 if rng.random() < 0.95 else 0, 2, -1)
     for side, p, edge in ((-1, park[0], x_left), (1, park[1], x_right)):
         if p > 0 and rng.random() < 0.8:
-            lane_cars(edge - side * p / 2, 2.0, 50.0, 0, 4)
+            lane_cars(edge - side * p / 2, 2.0, 50.0, 0, 4, 0)
 
     # Street lamps: pole (cylinder), arm and head (boxes) on the kerb side of the sidewalks.
     p_sodium = float(rng.choice([0.0, 0.3, 0.7, 1.0]))

@@ -28,6 +28,16 @@ def _camera_rays(cfg: SyntheticNightConfig) -> _Rays:
     return _Rays((0.0, 0.0, 0.0), dx, dy, np.ones(cfg.width))
 
 
+def _posed_camera_rays(cfg: SyntheticNightConfig, origin, yaw: float) -> _Rays:
+    """The camera at ``origin`` (world, m) turned by ``yaw`` (radians) about the vertical."""
+    base = _camera_rays(cfg)
+    if yaw == 0.0 and not any(origin):
+        return base
+    c, s = math.cos(yaw), math.sin(yaw)
+    a = base.dx.astype(np.float64)
+    return _Rays(origin, c * a + s, base.dy, c - s * a, yaw=yaw)
+
+
 def _azimuth_limits(cfg: SyntheticNightConfig) -> tuple[float, float]:
     cx, _ = cfg.principal_point
     margin = math.radians(1.0)

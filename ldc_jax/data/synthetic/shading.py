@@ -59,7 +59,11 @@ def _unit(h: np.ndarray) -> np.ndarray:
     return (h >> np.uint32(8)).astype(np.float32) * np.float32(1.0 / (1 << 24))
 
 
-def _shade(rng, cfg: SyntheticNightConfig, sc: _Scene, cam: _Rays, s, pid, face):
+def _shade(rng, cfg: SyntheticNightConfig, sc: _Scene, cam: _Rays, s, pid, face,
+           exposure: tuple[float, float] | None = None):
+    """Night and day images (uint8 (H, W, 3)), materials, glare positions and the
+    (night, day) exposure used: the auto-exposure of this view, or ``exposure`` when
+    given (a clip locks its first frame's)."""
     H, W = s.shape
     env = sc.env
     h = cfg.camera_height
@@ -67,9 +71,10 @@ def _shade(rng, cfg: SyntheticNightConfig, sc: _Scene, cam: _Rays, s, pid, face)
     sky = pid == 0
     ss = s.copy()
     ss[sky] = 1e4
-    Px = ss * cam.dx[None, :]
-    Py = ss * cam.dy[:, None]
-    Pz = ss
+    ox, oy, oz = (f32(t) for t in cam.o)
+    Px = ss * cam.dx[None, :] + ox
+    Py = ss * cam.dy[:, None] + oy
+    Pz = ss * cam.dz[None, :] + oz
     N = np.empty((3, H, W), f32)
     for c in range(3):
         cv2.LUT(face, _NORMAL_LUTS[c], dst=N[c])
@@ -246,7 +251,7 @@ def _shade(rng, cfg: SyntheticNightConfig, sc: _Scene, cam: _Rays, s, pid, face)
     zen = env["sky_zenith"].astype(f32)[:, None]
     skyrow = zen + (env["sky_glow"].astype(f32)[:, None] - zen) * glow[None]
     np.copyto(rad, skyrow[:, :, None], where=sky[None])
-    luv = _glare(rad, cfg, sc, s)
+    luv = _glare(rad, cfg, sc, s, cam)
     # Partial auto-exposure: pull the mean brightness (sqrt of the clipped linear value, on a
     # subsample) 70 % of the way (in log) towards a dark target; more exposure means more gain,
     # hence more noise.
@@ -254,6 +259,8 @@ def _shade(rng, cfg: SyntheticNightConfig, sc: _Scene, cam: _Rays, s, pid, face)
     sub = np.minimum(rad[1, ::4, ::4] * f32(k0), f32(1.0))
     m0 = float(np.sqrt(sub).mean())
     k = k0 * float(np.clip((env["night_target"] / max(m0, 1e-4)) ** (2 * 0.7), 0.25, 4.0))
+    if exposure is not None:
+        k = exposure[0]
     vig = _vignette(cfg) * f32(-env["vignette"])
     vig += f32(1.0)
     vig *= f32(k)
@@ -282,7 +289,8 @@ def _shade(rng, cfg: SyntheticNightConfig, sc: _Scene, cam: _Rays, s, pid, face)
     dskyrow = dz + (env["day_horizon"].astype(f32)[:, None] - dz) * dglow
     np.copyto(radd, dskyrow[:, :, None], where=sky[None])
     mean = float(radd[1, ::4, ::4].mean())
-    radd *= f32(env["day_target"] / max(mean, 1e-6))
+    kd = env["day_target"] / max(mean, 1e-6) if exposure is None else exposure[1]
+    radd *= f32(kd)
     radd += _noise(rng, radd.size).reshape(radd.shape) * f32(cfg.day_noise)
     day = _tonemap(radd)
-    return night, day, mat, luv
+    return night, day, mat, luv, (k, kd)
