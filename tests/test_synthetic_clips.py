@@ -102,15 +102,22 @@ def test_clips_are_deterministic_per_frame():
     assert np.all(a.depth[a.material == SKY] == CFG.max_range)  # capped at the far plane
 
 
-def test_source_items():
-    src = SyntheticClipSource(3, seed=0, split="val", frames=3, config=CFG)
+def test_source_items_follow_frame_ids():
+    src = SyntheticClipSource(3, seed=0, split="val", frame_ids=(0, -1, 1), config=CFG)
     item = src[1]
-    assert item["night"].shape == item["day"].shape == (3, 96, 176, 3)
-    assert item["depth"].shape == (3, 96, 176) and item["pose"].shape == (3, 4, 4)
+    clip = render_clip(1, seed=0, split="val", frames=3, config=CFG)
+    assert item["frames"].shape == (3, 96, 176, 3) and item["pose"].shape == (3, 4, 4)
+    np.testing.assert_array_equal(item["frames"], clip.night[[1, 0, 2]])
+    np.testing.assert_array_equal(item["pose"], clip.poses[[1, 0, 2]])
+    np.testing.assert_array_equal(item["depth"], clip.depth[1])
     np.testing.assert_allclose(item["K"][:3, :3], CFG.intrinsics(), rtol=1e-6)
+    day = SyntheticClipSource(3, seed=0, split="val", frame_ids=(0, 1), view="day", config=CFG)
+    np.testing.assert_array_equal(day[1]["frames"], clip.day[[0, 1]])
     assert src[-1]["name"] == src[2]["name"] != item["name"]
     with pytest.raises(IndexError):
         src[3]
+    with pytest.raises(ValueError, match="frame_ids"):
+        SyntheticClipSource(3, frame_ids=(-1, 1))
 
 
 def test_cli_writes_the_robotcar_layout(tmp_path, capsys):

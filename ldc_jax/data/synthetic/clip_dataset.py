@@ -1,5 +1,5 @@
 """Synthetic clips as data: ``SyntheticClipSource``, a picklable grain source of short
-clips rendered on the fly, and ``write_clips``, which writes clips to disk in the
+clips rendered on the fly (in the item format of the sequence readers), and ``write_clips``, which writes clips to disk in the
 STEPS/RNW RobotCar layout, so that ``ldc_jax.data.video.RobotCarSequences`` reads them
 back as it reads RobotCar-Night:
 
@@ -39,16 +39,28 @@ CHUNK_SEPARATOR = "-" * 30
 
 
 class SyntheticClipSource:
-    """``num`` clips of ``frames`` frames of (``seed``, ``split``): a grain
-    ``RandomAccessDataSource`` whose items are ``SyntheticClip.example()`` dicts (see
-    ``clip_example``). Picklable: it holds plain values."""
+    """``num`` clips of (``seed``, ``split``) as a grain ``RandomAccessDataSource`` in the item
+    format of the sequence readers (``ldc_jax.data.video``): item i is clip i, rendered with
+    the frames ``frame_ids`` need (ids relative to the centre frame: ``(0, -1, 1)`` renders
+    three frames, the centre being the second), seen by ``view`` ("night" or "day"):
 
-    def __init__(self, num: int, seed: int = 0, split: str = "train", frames: int = 3,
+    ``frames`` uint8 (F, H, W, 3) in ``frame_ids`` order, ``K`` float32 (4, 4), ``depth``
+    float32 (H, W) metres of the centre frame, ``pose`` float64 (F, 4, 4) camera-to-world in
+    ``frame_ids`` order, ``name``. Picklable: it holds plain values.
+    """
+
+    def __init__(self, num: int, seed: int = 0, split: str = "train",
+                 frame_ids: tuple[int, ...] = (0, -1, 1), view: str = "night",
                  config: SyntheticNightConfig | None = None):
-        if int(num) < 0 or int(frames) < 1:
-            raise ValueError(f"need num >= 0 and frames >= 1, got {num}, {frames}")
+        if int(num) < 0:
+            raise ValueError(f"num must be non-negative, got {num}")
+        if not frame_ids or 0 not in frame_ids:
+            raise ValueError(f"frame_ids must include 0 (the centre frame), got {frame_ids}")
+        if view not in ("night", "day"):
+            raise ValueError(f"view must be 'night' or 'day', got {view!r}")
         _split_id(split)
-        self.num, self.seed, self.split, self.frames = int(num), int(seed), split, int(frames)
+        self.num, self.seed, self.split, self.view = int(num), int(seed), split, view
+        self.frame_ids = tuple(int(f) for f in frame_ids)
         self.config = config or SyntheticNightConfig()
 
     def __len__(self) -> int:
@@ -60,22 +72,19 @@ class SyntheticClipSource:
             i += self.num
         if not 0 <= i < self.num:
             raise IndexError(f"index {index} out of range for {self.num} synthetic clips")
-        return clip_example(render_clip(i, self.seed, self.split, self.frames, self.config))
+        lo = min(self.frame_ids)
+        clip = render_clip(i, self.seed, self.split, max(self.frame_ids) - lo + 1, self.config)
+        order = [f - lo for f in self.frame_ids]
+        K = np.eye(4, dtype=np.float32)
+        K[:3, :3] = clip.K
+        images = clip.night if self.view == "night" else clip.day
+        return {"frames": images[order], "K": K, "depth": clip.depth[-lo],
+                "pose": clip.poses[order], "name": f"{clip.name}_{-lo:03d}"}
 
     def __repr__(self) -> str:
         c = self.config
         return (f"SyntheticClipSource(num={self.num}, seed={self.seed}, split={self.split!r}, "
-                f"frames={self.frames}, size={c.width}x{c.height})")
-
-
-def clip_example(clip: SyntheticClip) -> dict:
-    """A clip in the sequence readers' item format: ``night`` and ``day`` uint8 (F, H, W, 3)
-    in temporal order, ``depth`` float32 (F, H, W) metres, ``K`` float32 (4, 4), ``pose``
-    float64 (F, 4, 4) camera-to-world, ``name``."""
-    K = np.eye(4, dtype=np.float32)
-    K[:3, :3] = clip.K
-    return {"night": clip.night, "day": clip.day, "depth": clip.depth, "K": K,
-            "pose": clip.poses, "name": clip.name}
+                f"frame_ids={self.frame_ids}, view={self.view!r}, size={c.width}x{c.height})")
 
 
 def _save_npy(path: Path, array: np.ndarray) -> None:
