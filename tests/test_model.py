@@ -27,6 +27,7 @@ from tests.reference_ops import assert_trees_close
 OFFICIAL_PARAMS_BC16 = 22_917_190
 # RICD: conv5x5 1->1 (26) + conv3x3 1->1 (10) + two PReLU slopes + final conv3x3 2->1 (19).
 RICD_5_3_PARAMS = 57
+PRELU_SLOPES = 2  # the paper's Eq. 7 form has none
 
 
 # --------------------------------------------------------------------------- helpers
@@ -105,10 +106,11 @@ def test_official_param_count_bc16():
 
 def test_preset_param_counts_bc16_relations():
     counts = {name: count_params(abstract_model(preset(name))) for name in PRESETS}
-    # The paper's IAICD differs from the released one only in how gates are used.
-    assert counts["paper"] == counts["ldcnet_iv"] == OFFICIAL_PARAMS_BC16
+    # The paper's IAICD differs from the released one only in how gates are used; its RICD
+    # (Eq. 7, one convolution difference) has no PReLUs.
+    assert counts["paper"] == counts["ldcnet_iv"] == OFFICIAL_PARAMS_BC16 - PRELU_SLOPES
     assert counts["ldcnet_iii"] == OFFICIAL_PARAMS_BC16 - RICD_5_3_PARAMS
-    assert counts["ricd_5_3"] == counts["ldcnet_ii"] == counts["ldcnet_i"] + RICD_5_3_PARAMS
+    assert counts["ricd_5_3"] == counts["ldcnet_ii"] == counts["ldcnet_i"] + RICD_5_3_PARAMS - PRELU_SLOPES
     # Only the RICD convs change with the kernel sizes: k1^2 + k2^2 (one channel) + the two biases.
     for name, (k1, k2) in (("ricd_3_1", (3, 1)), ("ricd_7_5", (7, 5)), ("ricd_7_3", (7, 3))):
         assert counts[name] - counts["ricd_5_3"] == (k1 * k1 + k2 * k2) - (25 + 9), name

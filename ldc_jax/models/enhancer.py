@@ -13,8 +13,11 @@ import jax.numpy as jnp
 from flax import nnx
 
 from ldc_jax.models.layers import BatchNorm, Conv, ConvBN, PReLU, _host_rng
+from ldc_jax.ops.conv import ricd_step
+from ldc_jax.ops.recurrence import ricd_recurrence
 
 IlluOut = Literal["sigmoid", "clamp"]
+RICDForm = Literal["official", "paper"]
 
 
 def _bn_scale_init(key, shape, dtype):
@@ -26,22 +29,34 @@ def _bn_scale_init(key, shape, dtype):
 
 
 class RICD(nnx.Module):
-    """The released RICD branch: ``sigmoid(PReLU(conv_k1(u)) - PReLU(conv_k2(u)))``.
+    """One RICD difference of two convolutions on the same centre (paper Eq. 7).
 
-    Two convolutions of different sizes on the same centre (paper Eq. 7), each
-    through its own one-slope PReLU, then differenced.
+    ``form="official"`` (released): ``sigmoid(PReLU(conv_k1(u)) - PReLU(conv_k2(u)))``,
+    each convolution through its own one-slope PReLU before the difference.
+    ``form="paper"``: Eq. 7 as written, ``sigmoid(conv_k1(u) - conv_k2(u))``, computed as
+    one convolution (``ops.ricd_step``: w_k1 minus w_k2 zero-padded to k1 x k1) plus the
+    difference of the biases; it has no PReLUs.
     """
 
-    def __init__(self, channels: int, kernels: tuple[int, int] = (5, 3), *, param_dtype=jnp.float32, rngs: nnx.Rngs):
+    def __init__(self, channels: int, kernels: tuple[int, int] = (5, 3), *, form: RICDForm = "official",
+                 param_dtype=jnp.float32, rngs: nnx.Rngs):
         k1, k2 = kernels
         if not (k1 > k2 >= 1 and k1 % 2 == 1 and k2 % 2 == 1):
             raise ValueError(f"RICD kernels must be odd with k1 > k2, got {kernels}")
+        if form not in ("official", "paper"):
+            raise ValueError(f"RICD form must be 'official' or 'paper', got {form!r}")
+        self.form = form
         self.conv_large = Conv(channels, channels, k1, param_dtype=param_dtype, rngs=rngs)
         self.conv_small = Conv(channels, channels, k2, param_dtype=param_dtype, rngs=rngs)
-        self.act_large = PReLU(param_dtype=param_dtype)
-        self.act_small = PReLU(param_dtype=param_dtype)
+        if form == "official":
+            self.act_large = PReLU(param_dtype=param_dtype)
+            self.act_small = PReLU(param_dtype=param_dtype)
 
     def __call__(self, u: jax.Array) -> jax.Array:
+        if self.form == "paper":
+            large, small = self.conv_large, self.conv_small
+            d = ricd_step(u, large.kernel[...].astype(u.dtype), small.kernel[...].astype(u.dtype))
+            return jax.nn.sigmoid(d + (large.bias[...] - small.bias[...]).astype(u.dtype))
         return jax.nn.sigmoid(self.act_large(self.conv_large(u)) - self.act_small(self.conv_small(u)))
 
 
@@ -67,6 +82,7 @@ class EnhanceNetwork(nnx.Module):
         *,
         ricd: bool,
         ricd_kernels: tuple[int, int] = (5, 3),
+        ricd_form: RICDForm = "official",
         illu_out: IlluOut = "sigmoid",
         param_dtype=jnp.float32,
         rngs: nnx.Rngs,
@@ -77,7 +93,7 @@ class EnhanceNetwork(nnx.Module):
         self.layers = layers
         self.out_conv = Conv(channels, in_channels, 3, **kw)
         if ricd:
-            self.ricd = RICD(in_channels, ricd_kernels, **kw)
+            self.ricd = RICD(in_channels, ricd_kernels, form=ricd_form, **kw)
             self.final_out_conv = Conv(2 * in_channels, in_channels, 3, **kw)
         else:
             self.ricd = None
@@ -124,9 +140,9 @@ class StagedEnhancer(nnx.Module):
     ``u_{s+1} = x + Calibrate(r)`` with ``u_0 = x``. ``squash`` is a sigmoid
     in LDCNet as released and ``clamp(., 0, 1)`` in SCI.
 
-    The stages run either unrolled or under ``jax.lax.scan`` (``use_scan``);
-    both give the same numbers. Batch-norm running statistics are updated once
-    per stage, as the released code does.
+    The stages are ``ops.ricd_recurrence`` over this module's ``nnx.split`` state,
+    unrolled or as a rolled ``lax.scan`` (``use_scan``); both give the same numbers.
+    Batch-norm running statistics are updated once per stage, as the released code does.
     """
 
     def __init__(
@@ -151,24 +167,14 @@ class StagedEnhancer(nnx.Module):
 
     def __call__(self, x: jax.Array) -> tuple[list[jax.Array], list[jax.Array]]:
         """x: (N, H, W, C). Returns (stage inputs u_s, stage illuminations m_s), ``stages`` each."""
-        if not self.use_scan:
-            inputs, illus, u = [], [], x
-            for _ in range(self.stages):
-                m, u_next = self._stage(x, u)
-                inputs.append(u)
-                illus.append(m)
-                u = u_next
-            return inputs, illus
-
         graphdef, state = nnx.split(self)
 
-        def body(carry, _):
-            state, u = carry
+        def stage(state, u):
             module = nnx.merge(graphdef, state)
             m, u_next = module._stage(x, u)
-            return (nnx.state(module), u_next), (u, m)
+            return m, u_next, nnx.state(module)
 
-        (state, _), (inputs, illus) = jax.lax.scan(body, (state, x), None, length=self.stages)
+        illus, inputs, state = ricd_recurrence(stage, state, x, self.stages, unroll=not self.use_scan)
         nnx.update(self, state)
         return list(inputs), list(illus)
 
@@ -177,16 +183,19 @@ def ldcnet_enhancer(
     kind: Literal["sci_ricd", "sci"],
     *,
     ricd_kernels: tuple[int, int] = (5, 3),
+    ricd_form: RICDForm = "official",
     stages: int = 3,
     use_scan: bool = False,
     param_dtype=jnp.float32,
     rngs: nnx.Rngs,
 ) -> StagedEnhancer:
-    """LDCNet's grey-image enhancer: released SCI+RICD, or SCI's own form for ablation (i)."""
+    """LDCNet's grey-image enhancer: released SCI+RICD, or SCI's own form for ablation (i);
+    ``ricd_form`` picks the RICD difference (``RICD``)."""
     kw = dict(param_dtype=param_dtype, rngs=rngs)
     ricd = kind == "sci_ricd"
     enhance = EnhanceNetwork(
-        1, 1, 3, ricd=ricd, ricd_kernels=ricd_kernels, illu_out="sigmoid" if ricd else "clamp", **kw
+        1, 1, 3, ricd=ricd, ricd_kernels=ricd_kernels, ricd_form=ricd_form,
+        illu_out="sigmoid" if ricd else "clamp", **kw
     )
     return StagedEnhancer(enhance, CalibrateNetwork(1, 1, 3, **kw), stages=stages, r_squash="sigmoid", use_scan=use_scan)
 

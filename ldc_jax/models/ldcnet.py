@@ -35,7 +35,8 @@ class LDCNetConfig:
 
     Attributes:
       variant: ``"official"`` (the released network, loads its checkpoints) or
-        ``"paper"`` (the equations: IAICD with per-pixel gates centred on the input).
+        ``"paper"`` (the equations: RICD as Eq. 7, one convolution difference without
+        PReLUs; IAICD with per-pixel gates centred on the input).
       enhancer: ``"sci_ricd"`` (released), ``"sci"`` (SCI without RICD) or ``"none"``.
       fusion: ``None`` picks the variant's IAICD; or ``"iaicd"``, ``"iaicd_paper"``,
         ``"guide"`` (GuideNet), ``"add"``.
@@ -210,7 +211,7 @@ class LDCNet(nnx.Module):
 
         self.enhancer: StagedEnhancer | None = (
             ldcnet_enhancer(
-                cfg.enhancer, ricd_kernels=cfg.ricd_kernels, stages=cfg.stages,
+                cfg.enhancer, ricd_kernels=cfg.ricd_kernels, ricd_form=cfg.variant, stages=cfg.stages,
                 use_scan=cfg.use_scan, param_dtype=kw["param_dtype"], rngs=rngs,
             )
             if cfg.enhancer != "none"
