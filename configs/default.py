@@ -53,7 +53,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.loss.ycbcr_mode = "true"  # "released" reproduces the released reshape quirk
 
     c.optim = ml_collections.ConfigDict()
-    c.optim.name = "paper"  # paper | released
+    c.optim.name = "paper"  # paper | released | sgd
     c.optim.lr = 1e-3
     c.optim.b1 = 0.9
     c.optim.b2 = 0.999
@@ -75,6 +75,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.max_consecutive_skips = 5
     c.train.init_from = ""  # an ldc_jax model checkpoint (python -m ldc_jax.convert)
     c.train.num_devices = 0  # 0: all devices
+    c.train.parallel = "jit"  # jit (global batch) | shard_map | pmap (per-device step, explicit psum)
     c.train.remat = False  # recompute each LDCNet segment in the backward pass: less activation memory
     c.train.remat_impl = "tied"  # "tied" (custom_vjp; XLA:CPU keeps it) or "checkpoint" (nnx.remat)
     # which segments remat recomputes: "*" (all 22), fnmatch patterns over

@@ -25,7 +25,8 @@ _YCBCR_BIAS = np.array([16.0, 128.0, 128.0], np.float32) / np.float32(255.0)
 
 
 def depth_l2(
-    pred: jax.Array, gt: jax.Array, *, reduction: Reduction = "valid", axis_name: str | None = None
+    pred: jax.Array, gt: jax.Array, *, reduction: Reduction = "valid", axis_name: str | None = None,
+    share: bool = False,
 ) -> jax.Array:
     """Squared depth error over pixels with ``gt > 1e-3``.
 
@@ -36,6 +37,10 @@ def depth_l2(
         averaged over all pixels, valid or not.
       axis_name: inside ``shard_map``/``pmap``, the device axis: the result is
         then that of the global batch (sums and counts reduced across devices).
+      share: with ``axis_name``, return this device's share of the global loss
+        instead (its own error sum over the global count): the shares sum to the
+        global loss, and the gradient of a device's share is its part of the global
+        gradient, for a step that sums gradients itself (``train.step``).
     """
     mask = (gt > VALID_DEPTH).astype(pred.dtype)
     err = jnp.square((gt - pred) * mask)
@@ -45,7 +50,9 @@ def depth_l2(
         total, count = jnp.sum(err), jnp.sum(mask)
     else:
         raise ValueError(f"reduction must be 'valid' or 'all', got {reduction!r}")
-    if axis_name is not None:
+    if axis_name is not None and share:
+        count = jax.lax.psum(count, axis_name)
+    elif axis_name is not None:
         total, count = jax.lax.psum((total, count), axis_name)
     if reduction == "valid":
         return total / jnp.maximum(count, 1.0)
@@ -165,6 +172,7 @@ def ldcnet_loss(
     beta: float = 0.3,
     ycbcr_mode: YCbCrMode = "true",
     axis_name: str | None = None,
+    share: bool = False,
 ) -> dict[str, jax.Array]:
     """Paper Eq. 10: ``L = L2 + alpha * L_f + beta * L_s`` with L_f, L_s summed over stages.
 
@@ -176,12 +184,15 @@ def ldcnet_loss(
       gt: (N, H, W, 1) ground-truth depth, metres.
       axis_name: the device axis inside ``shard_map``/``pmap``: every term is
         then the global batch's (the SCI terms are means over equal shards).
+      share: with ``axis_name``, every term is this device's share instead
+        (``depth_l2``'s ``share``; the SCI terms over the device count), so that
+        ``psum`` of the terms gives the global ones.
 
     Returns:
       ``total``, ``depth_l2``, ``sci_fidelity``, ``sci_smoothness`` and
       ``sci_sum`` (= sum_s (alpha/beta L_f + L_s), the released ``loss2``).
     """
-    l2 = depth_l2(outputs["depth"], gt, reduction=reduction, axis_name=axis_name)
+    l2 = depth_l2(outputs["depth"], gt, reduction=reduction, axis_name=axis_name, share=share)
     zero = jnp.zeros((), jnp.float32)
     terms = {"depth_l2": l2, "sci_fidelity": zero, "sci_smoothness": zero, "sci_sum": zero}
     total = l2
@@ -192,7 +203,9 @@ def ldcnet_loss(
             fidelity_weight=alpha / beta if beta else 0.0,
             ycbcr_mode=ycbcr_mode,
         )
-        if axis_name is not None:
+        if axis_name is not None and share:
+            sci = jax.tree.map(lambda v: v / jax.lax.psum(1, axis_name), sci)
+        elif axis_name is not None:
             sci = jax.lax.pmean(sci, axis_name)
         terms.update(sci_fidelity=sci["fidelity"], sci_smoothness=sci["smoothness"], sci_sum=sci["total"])
         total = l2 + alpha * sci["fidelity"] + beta * sci["smoothness"]

@@ -1,10 +1,11 @@
 """A subprocess for the multi-device and multi-process tests (device count is fixed at start-up).
 
-    python -m tests.distributed_worker --devices 4 --mode jit|shard_map --steps 3 [--save DIR | --restore DIR] [--remat tied]
+    python -m tests.distributed_worker --devices 4 --mode jit|shard_map|pmap --steps 3 [--save DIR | --restore DIR] [--remat tied]
     python -m tests.distributed_worker --process-id I --num-processes 2 --port P --steps 2
 
-Trains the tiny config on fixed global batches and prints one JSON line:
-per-step losses and a checksum of the final parameters.
+Trains the tiny config on fixed global batches, the step run as ``--mode`` says
+(``train.parallel``), and prints one JSON line: per-step losses and a checksum of the
+final parameters (``--dump`` also writes them).
 """
 
 from __future__ import annotations
@@ -18,10 +19,13 @@ import sys
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--devices", type=int, default=1)
-    p.add_argument("--mode", default="jit", choices=("jit", "shard_map"))
+    p.add_argument("--mode", default="jit", choices=("jit", "shard_map", "pmap"), help="train.parallel")
     p.add_argument("--steps", type=int, default=3)
     p.add_argument("--save", default="")
     p.add_argument("--restore", default="")
+    p.add_argument("--optim", default="paper", help="optim.name")
+    p.add_argument("--lr", type=float, default=0.0, help="optim.lr (0: the config's)")
+    p.add_argument("--dump", default="", help="write the final parameters here (.npz, by pytree path)")
     p.add_argument("--process-id", type=int, default=-1)
     p.add_argument("--num-processes", type=int, default=1)
     p.add_argument("--port", type=int, default=0)
@@ -37,14 +41,11 @@ def main() -> None:
             coordinator_address=f"127.0.0.1:{a.port}", num_processes=a.num_processes, process_id=a.process_id
         )
     import numpy as np
-    from jax.sharding import PartitionSpec as P
 
     sys.path.insert(0, os.getcwd())
     from configs import tiny
     from ldc_jax import sharding
     from ldc_jax.data.pipeline import TrainAugment, train_dataset
-    from ldc_jax.models import functional
-    from ldc_jax.train import step as ts
     from ldc_jax.train.checkpoint import TrainCheckpointer
     from ldc_jax.train.run import build, initial_state
 
@@ -52,20 +53,15 @@ def main() -> None:
     config.train.batch_size = 4
     config.train.remat = bool(a.remat)
     config.train.remat_impl = a.remat or "tied"
+    config.train.parallel = a.mode
+    config.optim.name = a.optim
+    config.optim.lr = a.lr or config.optim.lr
     run = build(config)
     mesh = run.mesh
     state = initial_state(config, run)
     if a.restore:
         _, state = TrainCheckpointer(a.restore).restore(state, None)
-    if a.mode == "shard_map":
-        graphdef, _, _ = functional.split_model(functional.abstract_model(run.model_config), train=True, axis_name=sharding.DATA_AXIS)
-        per_device = ts.make_train_step(
-            graphdef, run.tx, config.loss, schedule=run.schedule, axis_name=sharding.DATA_AXIS,
-            remat=config.train.remat, remat_impl=config.train.remat_impl,
-        )
-        step = jax.jit(jax.shard_map(per_device, mesh=mesh, in_specs=(P(), P(sharding.DATA_AXIS), P()), out_specs=(P(), P())))
-    else:
-        step = run.step
+    step = run.step
     # The same global batches whatever the device or process count: each process takes its rows.
     ds = train_dataset(run.train_source, batch_size=4, augment=TrainAugment(32, 64), seed=0, shard_index=0, shard_count=1)
     losses, grad_norms = [], []
@@ -80,6 +76,9 @@ def main() -> None:
         ckpt = TrainCheckpointer(a.save)
         ckpt.save(a.steps, state, None)
         ckpt.close()
+    if a.dump:
+        flat = jax.tree_util.tree_flatten_with_path(jax.device_get(state.params))[0]
+        np.savez(a.dump, **{jax.tree_util.keystr(k): np.asarray(v) for k, v in flat})
     leaves = jax.tree.leaves(jax.device_get(state.params))
     checksum = float(sum(np.asarray(x, np.float64).sum() for x in leaves))
     print(json.dumps({"losses": losses, "grad_norms": grad_norms, "checksum": checksum, "devices": jax.device_count(),

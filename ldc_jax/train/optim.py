@@ -27,6 +27,11 @@ def make_optimizer(cfg: Any, steps_per_epoch: int) -> tuple[optax.GradientTransf
       (PyTorch ``Adam(weight_decay=1e-6)``), lr halved every ``halve_every`` epochs.
     - ``"released"``: AdamW, decoupled ``weight_decay`` (0.05) on parameters of
       rank >= 2 only, lr times ``gamma`` at the ``milestones`` epochs (5, 10, 15).
+    - ``"sgd"``: plain SGD on the paper's schedule. Its update is linear in the
+      gradient, so runs that sum gradients in different orders stay as close as
+      their gradients (Adam's first steps are about ``lr * sign(g)``, which turns
+      rounding noise on a zero gradient into a full step): the mode comparisons of
+      the tests use it.
     """
     if cfg.name == "paper":
         schedule = optax.exponential_decay(
@@ -37,11 +42,16 @@ def make_optimizer(cfg: Any, steps_per_epoch: int) -> tuple[optax.GradientTransf
             optax.scale_by_adam(b1=cfg.b1, b2=cfg.b2, eps=cfg.eps),
             optax.scale_by_learning_rate(schedule),
         )
+    elif cfg.name == "sgd":
+        schedule = optax.exponential_decay(
+            cfg.lr, transition_steps=max(int(cfg.halve_every * steps_per_epoch), 1), decay_rate=0.5, staircase=True
+        )
+        tx = optax.sgd(schedule)
     elif cfg.name == "released":
         schedule = step_schedule(cfg.lr, steps_per_epoch, list(cfg.milestones), cfg.gamma)
         tx = optax.adamw(schedule, b1=cfg.b1, b2=cfg.b2, eps=cfg.eps, weight_decay=cfg.weight_decay, mask=_decay_mask)
     else:
-        raise ValueError(f"optim.name must be 'paper' or 'released', got {cfg.name!r}")
+        raise ValueError(f"optim.name must be 'paper', 'released' or 'sgd', got {cfg.name!r}")
     if cfg.clip_norm:
         tx = optax.chain(optax.clip_by_global_norm(cfg.clip_norm), tx)
     return tx, schedule

@@ -32,6 +32,7 @@ from ldc_jax.train import step as ts
 from ldc_jax.train.checkpoint import TrainCheckpointer
 from ldc_jax.train.compiler import parse_compiler_options
 from ldc_jax.train.loop import Logger, TrainingStopped, run_loop  # noqa: F401 (TrainingStopped: re-export)
+from ldc_jax.train.parallel import make_parallel_step
 
 
 def model_config(config: Any) -> LDCNetConfig:
@@ -51,7 +52,7 @@ class Run:
     schedule: optax.Schedule
     total_steps: int
     steps_per_epoch: int
-    step: Callable  # jitted (state, batch, rng) -> (state, metrics)
+    step: Callable  # (state, batch, rng) -> (state, metrics), run as train.parallel says
     predict: Callable  # (params, batch_stats, batch) -> outputs, eval mode
 
 
@@ -67,15 +68,17 @@ def build(config: Any, *, mesh: jax.sharding.Mesh | None = None) -> Run:
     total = config.train.num_steps or config.train.epochs * steps_per_epoch
     tx, schedule = optim.make_optimizer(config.optim, steps_per_epoch)
     abstract = functional.abstract_model(mcfg)
-    graphdef_train, _, _ = functional.split_model(abstract, train=True)
     graphdef_eval, _, _ = functional.split_model(abstract, train=False)
-    rep, bat = sharding.replicated(mesh), sharding.batch_sharding(mesh)
-    step = jax.jit(
-        ts.make_train_step(graphdef_train, tx, config.loss, schedule=schedule, remat=config.train.remat,
-                           remat_impl=config.train.remat_impl, remat_segments=config.train.remat_segments),
-        in_shardings=(rep, bat, rep), out_shardings=(rep, rep), donate_argnums=0,
-        compiler_options=parse_compiler_options(config.train.compiler_options) or None,
-    )
+
+    def make_step(axis_name: str | None):
+        graphdef_train, _, _ = functional.split_model(abstract, train=True, axis_name=axis_name)
+        return ts.make_train_step(
+            graphdef_train, tx, config.loss, schedule=schedule, axis_name=axis_name,
+            remat=config.train.remat, remat_impl=config.train.remat_impl,
+            remat_segments=config.train.remat_segments)
+
+    step = make_parallel_step(make_step, config.train.parallel, mesh,
+                              compiler_options=parse_compiler_options(config.train.compiler_options) or None)
     predict = eval_loop.make_predict(functional.make_eval_forward(graphdef_eval), flip_tta=config.eval.flip_tta)
     return Run(mesh=mesh, model_config=mcfg, train_source=train_source, tx=tx, schedule=schedule,
                total_steps=total, steps_per_epoch=steps_per_epoch, step=step, predict=predict)

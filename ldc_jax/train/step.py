@@ -8,10 +8,15 @@ and ``jax.shard_map``.
 - Global-batch form (``make_train_step(..., axis_name=None)``): jit it over a
   mesh with the batch sharded on ``"data"`` and the state replicated; batch
   statistics are those of the global batch.
-- Per-device form (``axis_name="data"``): run under ``jax.shard_map``; batch
-  statistics and loss sums are reduced with ``lax.pmean``/``psum``, so the
-  loss is the global batch's and its gradient with respect to the replicated
-  parameters is the global gradient on every device.
+- Per-device form (``axis_name="data"``): the same function under ``jax.pmap``
+  or ``jax.shard_map(..., check_vma=False)`` (``train.parallel``). Each device
+  computes its share of the loss (its own error sums over the global counts),
+  takes that share's gradient and sums the gradients and the loss terms with
+  ``lax.psum``; batch norm synchronises its statistics with ``psum`` inside the
+  forward. Every device then holds the global gradient and applies the same
+  update, so the replicas stay identical. (Under ``shard_map`` with its default
+  ``check_vma=True`` JAX would sum the gradients of replicated parameters itself,
+  and the explicit sum would count them again.)
 """
 
 from __future__ import annotations
@@ -72,7 +77,8 @@ def make_train_step(
     ``batch``: ``rgb`` (N, H, W, 3), ``gray`` (N, H, W, 1), ``sparse`` and ``gt``
     (N, H, W, 1) metres. ``loss_cfg`` holds ``reduction``, ``alpha``, ``beta``,
     ``ycbcr_mode``. Another task passes ``compute_loss(model, batch)`` returning
-    its loss terms with the objective under ``"total"`` (``loss_cfg`` is then unused);
+    its loss terms with the objective under ``"total"`` (``loss_cfg`` is then unused;
+    with ``axis_name``, each device's share of every term, summing to the global one);
     the metrics are ``loss`` plus every other term. A step whose loss or gradients are not finite leaves params,
     batch stats and optimiser state unchanged and counts itself in ``skipped``.
     ``remat=True`` recomputes LDCNet's encoder layers, decoder steps and fusions
@@ -98,6 +104,7 @@ def make_train_step(
         return losses.ldcnet_loss(
             out, batch["gt"], reduction=loss_cfg.reduction, alpha=loss_cfg.alpha,
             beta=loss_cfg.beta, ycbcr_mode=loss_cfg.ycbcr_mode, axis_name=axis_name,
+            share=axis_name is not None,
         )
 
     def train_step(state: TrainState, batch: Batch, rng: jax.Array):
@@ -115,9 +122,9 @@ def make_train_step(
         (loss, (terms, new_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             state.params, state.batch_stats
         )
-        # Under shard_map the loss is already the global batch's (psum/pmean inside), and
-        # the parameters enter replicated: JAX's transpose of that replication sums the
-        # per-device cotangents, so ``grads`` is the global gradient on every device.
+        if axis_name is not None:  # this device's shares -> the global loss and gradient
+            grads, terms = jax.lax.psum((grads, terms), axis_name)
+            loss = terms["total"]
         finite = jnp.isfinite(loss) & _all_finite(grads)
         updates, new_opt = tx.update(grads, state.opt_state, state.params)
         new_params = optax.apply_updates(state.params, updates)
