@@ -20,6 +20,11 @@ so an interrupted sweep resumes where it stopped (a finished run, one with
 - ``ablation.png``: validation RMSE over steps, one panel per suite (mean over
   seeds, with the min-max band).
 
+With ``--config.experiment.vmap_seeds=True`` the seeds of a row train as one program
+(``ldc_jax.train.seeds``: states stacked, the step vmapped), under
+``WORKDIR/runs/<model>/vmap_seeds``, and each seed is exported and evaluated into its
+``seed<k>`` folder as before.
+
 Point it at real data or an accelerator with the usual overrides
 (``--config.data.name=robotcar --config.data.root=...``) or with
 ``configs/experiments/ablation_gpu.py``.
@@ -45,6 +50,7 @@ from ldc_jax.models.functional import abstract_model
 from ldc_jax.models.ldcnet import PRESETS, count_params
 from ldc_jax.train import run as train_run
 from ldc_jax.train.run import model_config
+from ldc_jax.train.seeds import train_seeds_vmapped
 
 # label -> model fields over the base config; RICD rows are LDCNet-i with RICD (= the ricd_* presets).
 SUITES: dict[str, list[tuple[str, dict[str, Any]]]] = {
@@ -255,6 +261,27 @@ def run_experiments(config: Any, workdir: str | Path, *, log=print) -> dict[str,
     params = {}
     total_steps = None
     t0, trained, failures = time.perf_counter(), 0, []
+    if exp.get("vmap_seeds", False):
+        for n, row in enumerate(unique.values(), 1):
+            cfg = run_config(config, row, seeds[0])
+            params[row.key] = _count_params(cfg)
+            total_steps = total_steps or cfg.train.num_steps or None
+            todo = [s for s in seeds if _final_metrics(runs_dir / row.key / f"seed{s}") is None]
+            if not todo:
+                log(f"[{n}/{len(unique)}] {row.label}: done already")
+                continue
+            log(f"[{n}/{len(unique)}] {row.label}: seeds {todo} as one vmapped program")
+            try:
+                train_seeds_vmapped(cfg, todo, runs_dir / row.key / "vmap_seeds",
+                                    [runs_dir / row.key / f"seed{s}" for s in todo])
+            except (train_run.TrainingStopped, ValueError, FloatingPointError) as e:
+                failures.append(f"{row.label} seeds {todo}: {e}")
+                log(f"    FAILED: {e}")
+            trained += 1
+            elapsed = time.perf_counter() - t0
+            log(f"    {elapsed / 60:.1f} min for {trained} rows; about "
+                f"{elapsed / trained * (len(unique) - n) / 60:.0f} min to go")
+        jobs = []
     for n, (row, seed) in enumerate(jobs, 1):
         cfg = run_config(config, row, seed)
         params[row.key] = _count_params(cfg)

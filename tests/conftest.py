@@ -67,6 +67,7 @@ _SLOW_FILES_FIRST = (
     "test_train.py",
     "test_learning.py",
     "test_distributed.py",
+    "test_seeds.py",
     "test_ldcnet_parity.py",
     "test_experiments.py",
     "test_eval.py",

@@ -36,4 +36,5 @@ def get_config():
     c.experiment.seeds = (0, 1)
     c.experiment.only = ()  # row labels to run (empty: all rows of the suites)
     c.experiment.baselines = True  # IP-Basic and interpolation on the same test split
+    c.experiment.vmap_seeds = False  # True: a row's seeds as one vmapped program (ldc_jax.train.seeds)
     return c

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import numpy as np
 
 from ldc_jax import sharding
 from ldc_jax.train.checkpoint import TrainCheckpointer
@@ -91,6 +92,12 @@ def progress_bar(total: int, initial: int, active: bool):
     return tqdm(total=total, initial=initial, disable=not active, dynamic_ncols=True, file=sys.stdout)
 
 
+def _count(x: Any) -> int:
+    """A counter of the state as an int: the largest, where several runs are stacked
+    (``train.seeds``)."""
+    return int(np.max(np.asarray(jax.device_get(x))))
+
+
 def run_loop(
     *,
     state: Any,
@@ -115,7 +122,7 @@ def run_loop(
     the step it stopped at; after ``max_consecutive_skips`` non-finite updates in a
     row it raises ``TrainingStopped`` (the last good checkpoint stays).
     """
-    start = int(jax.device_get(state.step))
+    start = _count(state.step)
     stop: dict[str, Any] = {"signal": None}
     previous = signal.signal(signal.SIGTERM, lambda signum, frame: stop.update(signal=signum))
     bar = progress_bar(total_steps, start, log.active)
@@ -136,7 +143,7 @@ def run_loop(
                 m = jax.device_get(metrics)
                 dt = time.perf_counter() - t_log
                 record = {"step": done, **{k: float(v) for k, v in m.items()}, "images_per_s": images / dt,
-                          "skipped_total": int(jax.device_get(state.skipped_total))}
+                          "skipped_total": _count(state.skipped_total)}
                 log.write(record)
                 if bar is not None:
                     bar.set_postfix(loss=f"{record['loss']:.4g}", lr=f"{record.get('lr', 0):.2g}",
@@ -144,7 +151,7 @@ def run_loop(
                 images, t_log = 0, time.perf_counter()
             if bar is not None:
                 bar.update(1)
-            skipped = int(jax.device_get(state.skipped))
+            skipped = _count(state.skipped)
             if skipped >= train_cfg.max_consecutive_skips:
                 raise TrainingStopped(
                     f"{skipped} consecutive steps had a non-finite loss or gradient (last at step {done}); "
@@ -164,7 +171,7 @@ def run_loop(
                 ckpt.wait()
                 log.info(f"signal {stop['signal']}: saved step {done} and stopped")
                 return state, done
-        if ckpt.latest_step() != done and int(jax.device_get(state.skipped)) == 0:
+        if ckpt.latest_step() != done and _count(state.skipped) == 0:
             ckpt.save(done, state, data)
         ckpt.wait()
     finally:

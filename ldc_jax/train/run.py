@@ -128,7 +128,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
 
     def on_eval(state: ts.TrainState, step: int) -> None:
         nonlocal best, last_eval
-        last_eval = _evaluate(config, run, state, workdir / f"eval_{step}", log)
+        last_eval = evaluate_state(config, run, state, workdir / f"eval_{step}", log)
         best = _keep_best(workdir, run, state, last_eval, step, best)
 
     try:
@@ -142,7 +142,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
         log.close()
         return {"stopped_at": stopped_at}
     export_model(workdir / "model", run, state)  # by every process: orbax saves collectively
-    result = _evaluate(config, run, state, workdir / "eval", log)
+    result = evaluate_state(config, run, state, workdir / "eval", log)
     _keep_best(workdir, run, state, result, int(jax.device_get(state.step)), best)
     log.close()
     return result if result is not None else last_eval
@@ -172,7 +172,8 @@ def _keep_best(workdir: Path, run: Run, state: ts.TrainState, result: dict, step
     return min(best, rmse)
 
 
-def _evaluate(config: Any, run: Run, state: ts.TrainState, out_dir: Path, log: Logger) -> dict:
+def evaluate_state(config: Any, run: Run, state: ts.TrainState, out_dir: Path, log: Logger) -> dict:
+    """Evaluate ``state`` on the config's test split into ``out_dir`` (metrics.json, panels)."""
     source = make_source(config.data, "test", seed=config.seed)
     result = eval_loop.evaluate(
         run.predict, state.params, state.batch_stats, source,
