@@ -68,6 +68,7 @@ _SLOW_FILES_FIRST = (
     "test_learning.py",
     "test_distributed.py",
     "test_seeds.py",
+    "test_functional_notebook.py",
     "test_ldcnet_parity.py",
     "test_experiments.py",
     "test_eval.py",

@@ -3,7 +3,13 @@ batch norm and the position attention's spatial sums (NHWC activations, HWIO ker
 
 from ldc_jax.ops.batch_norm import batch_norm_train
 from ldc_jax.ops.conv import cdc, conv2d, conv_transpose2d, pointwise_conv, ricd_step, window_sum
-from ldc_jax.ops.iaicd import NEIGHBOUR_OFFSETS, iaicd, neighbour_centre, normalise_affinity
+from ldc_jax.ops.iaicd import (
+    NEIGHBOUR_OFFSETS,
+    iaicd,
+    neighbour_centre,
+    neighbour_centre_one,
+    normalise_affinity,
+)
 from ldc_jax.ops.pooling import row_column_product, sum_over_height, sum_over_width
 from ldc_jax.ops.recurrence import ricd_recurrence
 
@@ -15,6 +21,7 @@ __all__ = [
     "conv_transpose2d",
     "iaicd",
     "neighbour_centre",
+    "neighbour_centre_one",
     "normalise_affinity",
     "pointwise_conv",
     "ricd_recurrence",

@@ -30,50 +30,71 @@ def normalise_affinity(g: jax.Array, eps: float = 1e-8) -> jax.Array:
     return g / (jnp.sum(jnp.abs(g), axis=-1, keepdims=True) + jnp.asarray(eps, g.dtype))
 
 
-def neighbour_centre(x: jax.Array, affinity: jax.Array, *, pad: BorderMode = "reflect") -> jax.Array:
-    """Affinity-weighted centre of each pixel's 3x3 neighbourhood.
+def neighbour_centre_one(x: jax.Array, affinity: jax.Array, *, pad: BorderMode = "reflect") -> jax.Array:
+    """Affinity-weighted centre of each pixel's 3x3 neighbourhood, for one image.
 
-    ``c[n, y, x, :] = sum_k affinity[n, (y, x,) k] * x[n, y + dy_k, x + dx_k, :]``.
+    ``c[y, x, :] = sum_k affinity[(y, x,) k] * x[y + dy_k, x + dx_k, :]``.
 
     Args:
-      x: (N, H, W, C) activations.
-      affinity: (N, H, W, 9) per-pixel or (N, 9) per-image weights, shared
-        over channels, or (N, H, W, C, 9) per pixel and channel (a per-pixel
-        depthwise 3x3 kernel, GuideNet's guided convolution); index ``k`` as in
-        the module docstring.
+      x: (H, W, C) activations.
+      affinity: (9,) weights for the whole image (the released per-image gates),
+        (H, W, 9) per pixel (the paper's M), shared over channels, or (H, W, C, 9) per
+        pixel and channel (a per-pixel depthwise 3x3 kernel, GuideNet's guided
+        convolution); index ``k`` as in the module docstring.
       pad: border handling for neighbours outside the image: ``"reflect"``
         (mirror without repeating the edge, PyTorch's ReflectionPad2d, as the
         released code), ``"zero"`` or ``"edge"`` (replicate).
 
     Returns:
-      (N, H, W, C) in the dtype of ``x``.
+      (H, W, C) in the dtype of ``x``.
     """
-    _check_rank4("x (N, H, W, C)", x)
+    if x.ndim != 3:
+        raise ValueError(f"x must be (H, W, C), got shape {tuple(x.shape)}")
     if pad not in _PAD_MODES:
         raise ValueError(f"pad must be one of {sorted(_PAD_MODES)}, got {pad!r}")
-    n, h, w, _ = x.shape
-    if affinity.shape == (n, 9):
-        a = affinity[:, None, None, None, :]
-    elif affinity.shape == (n, h, w, 9):
+    h, w, c = x.shape
+    if affinity.shape == (9,):
+        a = affinity
+    elif affinity.shape == (h, w, 9):
         a = affinity[..., None, :]
-    elif affinity.shape == (n, h, w, x.shape[3], 9):
+    elif affinity.shape == (h, w, c, 9):
         a = affinity
     else:
-        raise ValueError(
-            f"affinity must be (N, 9) = {(n, 9)}, (N, H, W, 9) = {(n, h, w, 9)} or "
-            f"(N, H, W, C, 9) = {(n, h, w, x.shape[3], 9)}, got {tuple(affinity.shape)}"
-        )
+        raise ValueError(f"affinity must be (9,), (H, W, 9) = {(h, w, 9)} or (H, W, C, 9) = "
+                         f"{(h, w, c, 9)}, got {tuple(affinity.shape)}")
     if pad == "reflect" and (h < 2 or w < 2):
         raise ValueError(f"reflect padding needs H, W >= 2, got {h}x{w}")
     a = a.astype(x.dtype)
-    padded = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)), mode=_PAD_MODES[pad])
+    padded = jnp.pad(x, ((1, 1), (1, 1), (0, 0)), mode=_PAD_MODES[pad])
     centre = jnp.zeros_like(x)
     for k, (dy, dx) in enumerate(NEIGHBOUR_OFFSETS):
-        shifted = jax.lax.dynamic_slice_in_dim(
-            jax.lax.dynamic_slice_in_dim(padded, 1 + dy, h, axis=1), 1 + dx, w, axis=2
-        )
-        centre = centre + a[..., k] * shifted
+        centre = centre + a[..., k] * padded[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
     return centre
+
+
+def neighbour_centre(x: jax.Array, affinity: jax.Array, *, pad: BorderMode = "reflect") -> jax.Array:
+    """``neighbour_centre_one`` ``vmap``ped over the batch: the affinity is per image or
+    per pixel, so each image's centre depends on that image alone.
+
+    Args:
+      x: (N, H, W, C) activations.
+      affinity: (N, 9) per image, (N, H, W, 9) per pixel or (N, H, W, C, 9) per pixel
+        and channel (see ``neighbour_centre_one``).
+      pad: ``"reflect"``, ``"zero"`` or ``"edge"``.
+
+    Returns:
+      (N, H, W, C) in the dtype of ``x``. (``benchmarks/iaicd_vmap.py`` times this
+      against the same sum written over the batch axis: the same speed.)
+    """
+    _check_rank4("x (N, H, W, C)", x)
+    n = x.shape[0]
+    if affinity.ndim < 2 or affinity.shape[0] != n:
+        h, w, c = x.shape[1:]
+        raise ValueError(
+            f"affinity must be (N, 9) = {(n, 9)}, (N, H, W, 9) = {(n, h, w, 9)} or "
+            f"(N, H, W, C, 9) = {(n, h, w, c, 9)}, got {tuple(affinity.shape)}"
+        )
+    return jax.vmap(lambda xi, ai: neighbour_centre_one(xi, ai, pad=pad))(x, affinity)
 
 
 def iaicd(

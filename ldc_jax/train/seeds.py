@@ -48,7 +48,8 @@ def unstack_tree(tree: Any, k: int) -> list[Any]:
     return [jax.tree.map(lambda x, i=i: x[i], tree) for i in range(k)]
 
 
-def _seed_config(config: Any, seed: int) -> Any:
+def seed_config(config: Any, seed: int) -> Any:
+    """A copy of ``config`` with ``seed`` set."""
     c = ml_collections.ConfigDict(copy.deepcopy(config.to_dict()))
     c.seed = int(seed)
     return c
@@ -97,7 +98,7 @@ def train_seeds_vmapped(config: Any, seeds: Sequence[int], workdir: str | Path,
     workdir.mkdir(parents=True, exist_ok=True)
     log = Logger(workdir)
     mesh = sharding.make_mesh(1)
-    configs = [_seed_config(config, s) for s in seeds]
+    configs = [seed_config(config, s) for s in seeds]
     runs = [train_run.build(c, mesh=mesh) for c in configs]
     run = runs[0]
     augment = TrainAugment(config.data.crop_height, config.data.crop_width, config.data.flip,
