@@ -1,5 +1,6 @@
-"""IAICD's centre aggregation: one image's function vmapped over the batch (the library's
-``ops.neighbour_centre``) against the same sum written over the batch axis.
+"""IAICD's centre aggregation: one image's function (``ops.neighbour_centre_one``) vmapped
+over the batch, against the same sum written over the batch axis (``ops.neighbour_centre``,
+the library's, kept for its faster forward).
 
     python benchmarks/iaicd_vmap.py [--batch 4] [--height 160] [--width 288] [--channels 64]
         [--runs 10] [--out results.json]
@@ -25,19 +26,12 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from benchmarks.common import cpu_description, interleaved_medians, write_results  # noqa: E402
-from ldc_jax.ops.iaicd import NEIGHBOUR_OFFSETS, neighbour_centre  # noqa: E402
+from ldc_jax.ops.iaicd import neighbour_centre, neighbour_centre_one  # noqa: E402
 
 
-def neighbour_centre_batched(x: jax.Array, affinity: jax.Array) -> jax.Array:
-    """The centre written over the whole batch at once (reflect padding): x (N, H, W, C),
-    affinity (N, 9) or (N, H, W, 9)."""
-    n, h, w, _ = x.shape
-    a = affinity[:, None, None, None, :] if affinity.ndim == 2 else affinity[..., None, :]
-    padded = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="reflect")
-    centre = jnp.zeros_like(x)
-    for k, (dy, dx) in enumerate(NEIGHBOUR_OFFSETS):
-        centre = centre + a[..., k] * padded[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
-    return centre
+def neighbour_centre_vmapped(x: jax.Array, affinity: jax.Array) -> jax.Array:
+    """``ops.neighbour_centre_one`` (one image) vmapped over the batch."""
+    return jax.vmap(neighbour_centre_one)(x, affinity)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
                   "per pixel (N, H, W, 9)": jax.random.normal(kp, (n, h, w, 9))}
     rows = []
     for kind, a in affinities.items():
-        forms = {"vmap": neighbour_centre, "batched": neighbour_centre_batched}
+        forms = {"vmap": neighbour_centre_vmapped, "batched": neighbour_centre}
         fwd = {name: jax.jit(f) for name, f in forms.items()}
         bwd = {name: jax.jit(jax.grad(lambda x, a, f=f: jnp.sum(jnp.sin(f(x, a))), argnums=(0, 1)))
                for name, f in forms.items()}

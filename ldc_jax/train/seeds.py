@@ -9,7 +9,8 @@ most of the chip idle, that is k runs for about the price of one
 (``benchmarks/vmap_seeds.py`` measures it on the CPU).
 
 The loop is ``run_loop``'s: its checkpoints (``WORKDIR/checkpoints``) hold the stacked
-state and the stacked data iterator, so an interrupted sweep resumes exactly; its
+state and the stacked data iterator, so an interrupted sweep resumes exactly (a step on
+which any seed's loss or gradient is not finite is skipped by all of them); its
 ``metrics.jsonl`` holds every seed's terms as ``<term>@<seed>``, and ``loss`` their mean.
 Afterwards each seed's model is exported and evaluated into its own run folder, as a
 separate run would be, so the ablation tables read them unchanged. One device only: the
@@ -71,13 +72,17 @@ def make_vmapped_step(run: train_run.Run, config: Any, seeds: Sequence[int]):
     graphdef, _, _ = functional.split_model(functional.abstract_model(run.model_config), train=True)
     step = ts.make_train_step(graphdef, run.tx, config.loss, schedule=run.schedule,
                               remat=config.train.remat, remat_impl=config.train.remat_impl,
-                              remat_segments=config.train.remat_segments)
+                              remat_segments=config.train.remat_segments, gate_nonfinite=False)
     vstep = jax.vmap(step)
 
     def stacked_step(state, batch, rng):
         # rng: one key for the step; each seed gets its own by folding its seed in.
         rngs = jax.vmap(lambda s: jax.random.fold_in(rng, s))(jnp.asarray(seeds))
-        state, metrics = vstep(state, batch, rngs)
+        new, metrics = vstep(state, batch, rngs)
+        # One predicate for all seeds (an unbatched lax.cond): a step on which any seed is
+        # not finite is skipped by every seed, and counted by the seeds that failed.
+        skip = state.replace(step=new.step, skipped=new.skipped, skipped_total=new.skipped_total)
+        state = jax.lax.cond(jnp.all(metrics["finite"] > 0), lambda: new, lambda: skip)
         flat = {f"{k}@{s}": v[i] for k, v in metrics.items() for i, s in enumerate(seeds)}
         flat["loss"] = jnp.mean(metrics["loss"])
         if "lr" in metrics:

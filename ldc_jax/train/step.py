@@ -70,6 +70,7 @@ def make_train_step(
     remat: bool = False,
     remat_impl: str = "tied",
     remat_segments: str = "*",
+    gate_nonfinite: bool = True,
     compute_loss: Callable[[nnx.Module, Batch], dict[str, jax.Array]] | None = None,
 ) -> Callable[[TrainState, Batch, jax.Array], tuple[TrainState, dict[str, jax.Array]]]:
     """Build ``train_step(state, batch, rng) -> (state, metrics)``.
@@ -90,6 +91,9 @@ def make_train_step(
     (``nnx.remat``). XLA:CPU merges ``"checkpoint"``'s recomputation back into
     the forward, so there it saves nothing; ``"tied"`` it keeps
     (``benchmarks/remat_memory.py``, ``benchmarks/README.md``, "Recomputation that XLA:CPU keeps").
+    ``gate_nonfinite=False`` applies every update and leaves the skipping to the caller
+    (``train.seeds`` gates its stacked seeds together: under ``vmap`` the per-step
+    ``lax.cond`` would become the per-leaf select that compiles ten times slower).
     ``remat_segments`` picks which segments are recomputed
     (``models.ldcnet.select_remat_segments``: ``"*"`` all, or patterns such as
     ``"level<=1/2"``); fewer keeps more memory and saves recomputation.
@@ -131,7 +135,7 @@ def make_train_step(
         # lax.cond, not a per-leaf jnp.where: the select over ~300 leaves gated by one
         # global predicate made XLA:CPU compile the step ten times slower.
         params, batch_stats, opt_state = jax.lax.cond(
-            finite,
+            finite if gate_nonfinite else True,
             lambda: (new_params, new_stats, new_opt),
             lambda: (state.params, state.batch_stats, state.opt_state),
         )
