@@ -2,12 +2,16 @@
 
     python eval.py --config configs/demo.py --checkpoint runs/demo/model --out runs/demo/report
     python eval.py --predictions DIR --groundtruth DIR [--images DIR] [--out DIR]   # any method's 16-bit PNGs
+    python eval.py --task estimation --predictions DIR --groundtruth DIR [--max-depth 60] [--no-median-scaling]
 
 The first form evaluates a model checkpoint (trained, or converted with
 ``python -m ldc_jax.convert``) on the config's test split, with the classical
 IP-Basic baseline beside it, and writes metrics.json, metrics.md, 16-bit and
 coloured predictions, panels and report.md. The second is the KITTI-devkit-like
-mode over saved depth maps.
+mode over saved depth maps. The third scores monocular depth estimates (``.npy`` metres
+or disparity, or 16-bit PNGs) by STEPS's protocol, per-image median scaling included,
+into OUT/metrics.json (``ldc_jax.estimation.predictions``; OUT defaults to
+PREDICTIONS/../eval).
 """
 
 from __future__ import annotations
@@ -27,6 +31,12 @@ _GT = flags.DEFINE_string("groundtruth", None, "directory of ground-truth 16-bit
 _IMAGES = flags.DEFINE_string("images", None, "optional RGB images (same names) for the night-aware breakdown")
 _NO_BASELINE = flags.DEFINE_bool("no_baseline", False, "skip the IP-Basic baseline")
 _CACHE = flags.DEFINE_bool("compile_cache", True, "JAX's persistent compilation cache (ldc_jax.compile_cache)")
+_TASK = flags.DEFINE_enum("task", "completion", ["completion", "estimation"],
+                          "completion: depth completion; estimation: monocular depth (saved predictions)")
+_MAX_DEPTH = flags.DEFINE_float("max-depth", 60.0, "estimation: valid ground truth is below this (m)")
+_NO_MEDIAN = flags.DEFINE_bool("no-median-scaling", False, "estimation: no per-image median scaling")
+_PRED_KIND = flags.DEFINE_enum("pred-kind", "depth", ["depth", "disparity"],
+                               "estimation: .npy predictions hold depth (m) or disparity")
 
 
 def main(argv: list[str]) -> None:
@@ -39,6 +49,24 @@ def main(argv: list[str]) -> None:
     from ldc_jax.evaluate.run import evaluate_checkpoint  # noqa: PLC0415
 
     enable_compilation_cache(_CACHE.value)
+
+    if _TASK.value == "estimation":
+        if not (_PRED.value and _GT.value):
+            raise app.UsageError("--task estimation scores saved predictions: give --predictions and --groundtruth")
+        from ldc_jax.estimation.predictions import (  # noqa: PLC0415
+            format_markdown,
+            score_prediction_folders,
+            write_metrics_json,
+        )
+
+        with input_errors_in_one_line("eval.py"):
+            result = score_prediction_folders(_PRED.value, _GT.value, pred_kind=_PRED_KIND.value,
+                                              max_depth=_MAX_DEPTH.value, median_scaling=not _NO_MEDIAN.value)
+            out = Path(_OUT.value) if _OUT.value else Path(_PRED.value).resolve().parent / "eval"
+            path = write_metrics_json(result, out)
+        print(format_markdown(result), end="")
+        print(f"metrics: {path}")
+        return
 
     if _PRED.value or _GT.value:
         if not (_PRED.value and _GT.value):

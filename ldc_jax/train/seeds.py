@@ -68,7 +68,8 @@ class _StackBatches:
 
 
 def make_vmapped_step(run: train_run.Run, config: Any, seeds: Sequence[int]):
-    """The jitted ``(stacked state, stacked batch, stacked rng) -> (state, flat metrics)``."""
+    """The jitted ``(stacked state, stacked batch, rng) -> (stacked state, flat metrics)``:
+    each seed folds its own seed into ``rng``; the metrics are ``<term>@<seed>`` scalars."""
     graphdef, _, _ = functional.split_model(functional.abstract_model(run.model_config), train=True)
     step = ts.make_train_step(graphdef, run.tx, config.loss, schedule=run.schedule,
                               remat=config.train.remat, remat_impl=config.train.remat_impl,
