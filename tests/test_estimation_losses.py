@@ -10,17 +10,14 @@ import numpy as np
 import pytest
 
 from ldc_jax.estimation import losses
+from tests.reference_ops import _border_index
 
 # --------------------------------------------------------------------------- SSIM
 
 
 def _reflect(i: int, n: int) -> int:
     """Index of a one-pixel reflection pad (the edge pixel not repeated): -1 -> 1, n -> n-2."""
-    if i < 0:
-        return -i
-    if i > n - 1:
-        return 2 * (n - 1) - i
-    return i
+    return _border_index(i, n, "reflect")
 
 
 def _ssim_loop(x: np.ndarray, y: np.ndarray) -> np.ndarray:

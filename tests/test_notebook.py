@@ -35,15 +35,17 @@ class _ThisInterpreter(KernelSpecManager):
         )
 
 
-def test_operators_notebook_executes() -> None:
-    require_fixtures("night_rgb")
-    nb = nbformat.read(NOTEBOOK, as_version=4)
+def execute_notebook(path, *, timeout: int) -> None:
+    """Run the notebook at ``path`` with this interpreter, the repository root as its working
+    directory (``timeout`` seconds per cell); a cell that raises fails, and the last code
+    cell must print "all checks passed"."""
+    nb = nbformat.read(path, as_version=4)
     km = KernelManager(kernel_name="python3", kernel_spec_manager=_ThisInterpreter())
     assert km.kernel_spec.argv[0] == sys.executable
     client = nbclient.NotebookClient(
         nb,
         km=km,
-        timeout=120,
+        timeout=timeout,
         kernel_name="python3",
         resources={"metadata": {"path": str(ROOT)}},
     )
@@ -52,3 +54,8 @@ def test_operators_notebook_executes() -> None:
     last = [c for c in nb.cells if c.cell_type == "code"][-1]
     text = "".join(o.get("text", "") for o in last.outputs if o.output_type == "stream")
     assert "all checks passed" in text, last.outputs
+
+
+def test_operators_notebook_executes() -> None:
+    require_fixtures("night_rgb")
+    execute_notebook(NOTEBOOK, timeout=120)

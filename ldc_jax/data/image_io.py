@@ -21,6 +21,32 @@ class DataError(ValueError):
     """A data file that cannot be used; the message names it and says why."""
 
 
+def item_index(index, n: int, source: str) -> int:
+    """A random-access source's ``index`` (negative counts from the end) as a position in
+    ``range(n)``; IndexError naming ``source`` otherwise."""
+    i = int(index)
+    if i < 0:
+        i += n
+    if not 0 <= i < n:
+        raise IndexError(f"index {index} out of range for the {n} items of {source}")
+    return i
+
+
+def read_list_lines(path: str | Path) -> list[tuple[int, str]]:
+    """(line number, stripped text) of a list file's lines that are not blank and do not
+    start with ``#``; DataError naming the file when it is missing or unreadable (an empty
+    result is the caller's to judge)."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: list file does not exist")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise DataError(f"{path}: cannot read the list file ({type(e).__name__}: {e})") from e
+    lines = [(i, ln.strip()) for i, ln in enumerate(text.splitlines(), start=1)]
+    return [(i, ln) for i, ln in lines if ln and not ln.startswith("#")]
+
+
 def read_rgb(path: str | Path) -> np.ndarray:
     """An image file as uint8 RGB (H, W, 3). Grey files are expanded to three channels and
     an alpha channel is dropped, as PIL's ``convert('RGB')`` does; EXIF orientation is

@@ -139,16 +139,21 @@ def train_iterator(
     return iter(it_ds)
 
 
-def eval_batches(source: Source, *, batch_size: int) -> Iterator[dict[str, np.ndarray]]:
-    """Every sample once, in order; the last batch padded by repeating its last sample,
-    with ``mask`` 0 for the padding so that shapes never change. Adds ``names``."""
-    n = len(source)
+def padded_indices(n: int, batch_size: int) -> Iterator[tuple[list[int], int]]:
+    """Every index of ``range(n)`` once, in order, in batches of ``batch_size``, the last
+    padded by repeating its last index: ``(indices, real)``, ``real`` the unpadded count."""
     if n == 0:
         raise ValueError("the evaluation source is empty")
     for start in range(0, n, batch_size):
         idx = list(range(start, min(start + batch_size, n)))
         real = len(idx)
-        idx += [idx[-1]] * (batch_size - real)
+        yield idx + [idx[-1]] * (batch_size - real), real
+
+
+def eval_batches(source: Source, *, batch_size: int) -> Iterator[dict[str, np.ndarray]]:
+    """Every sample once, in order; the last batch padded by repeating its last sample,
+    with ``mask`` 0 for the padding so that shapes never change. Adds ``names``."""
+    for idx, real in padded_indices(len(source), batch_size):
         examples = [source[i] for i in idx]
         batch = {k: np.stack([to_model_inputs(e)[k] for e in examples]) for k in ("rgb", "gray", "sparse", "gt")}
         batch["mask"] = np.array([1.0] * real + [0.0] * (batch_size - real), np.float32)

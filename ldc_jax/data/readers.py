@@ -105,6 +105,7 @@ from ldc_jax.data.image_io import (
     check_example,
     gray_of,
     read_depth,
+    read_list_lines,
     read_rgb,
 )
 
@@ -142,14 +143,7 @@ def _check_range(value, what: str):
 
 def _read_lines(list_file: Path) -> list[tuple[int, str]]:
     """(line number, stripped text) of the non-blank, non-comment lines; DataError when none."""
-    if not list_file.is_file():
-        raise DataError(f"{list_file}: list file does not exist")
-    try:
-        text = list_file.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"{list_file}: cannot read the list file ({e})") from e
-    lines = [(i, ln.strip()) for i, ln in enumerate(text.splitlines(), start=1)]
-    lines = [(i, ln) for i, ln in lines if ln and not ln.startswith("#")]
+    lines = read_list_lines(list_file)
     if not lines:
         raise DataError(f"{list_file}: list file is empty (no samples)")
     return lines

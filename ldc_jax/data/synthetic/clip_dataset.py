@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ldc_jax.data.image_io import write_rgb
+from ldc_jax.data.image_io import item_index, write_rgb
 from ldc_jax.data.synthetic.clips import SyntheticClip, render_clip
 from ldc_jax.data.synthetic.config import SyntheticNightConfig
 from ldc_jax.data.synthetic.preview import colour_depth
@@ -67,11 +67,7 @@ class SyntheticClipSource:
         return self.num
 
     def __getitem__(self, index) -> dict:
-        i = int(index)
-        if i < 0:
-            i += self.num
-        if not 0 <= i < self.num:
-            raise IndexError(f"index {index} out of range for {self.num} synthetic clips")
+        i = item_index(index, self.num, repr(self))
         lo = min(self.frame_ids)
         clip = render_clip(i, self.seed, self.split, max(self.frame_ids) - lo + 1, self.config)
         order = [f - lo for f in self.frame_ids]

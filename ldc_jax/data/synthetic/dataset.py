@@ -11,7 +11,7 @@ import json
 import time
 from pathlib import Path
 
-from ldc_jax.data.image_io import write_depth, write_rgb
+from ldc_jax.data.image_io import item_index, write_depth, write_rgb
 from ldc_jax.data.synthetic.config import SyntheticNightConfig
 from ldc_jax.data.synthetic.preview import preview_grid
 from ldc_jax.data.synthetic.samples import _split_id, generate
@@ -38,11 +38,7 @@ class SyntheticNightSource:
         return self.num
 
     def __getitem__(self, index) -> dict:
-        i = int(index)
-        if i < 0:
-            i += self.num
-        if not 0 <= i < self.num:
-            raise IndexError(f"index {index} out of range for {self.num} synthetic samples")
+        i = item_index(index, self.num, repr(self))
         return generate(i, self.seed, self.split, self.config)
 
     def __repr__(self) -> str:

@@ -18,10 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from ldc_jax.data.image_io import DataError, read_depth
+from ldc_jax.data.image_io import DataError, item_index, read_depth
 from ldc_jax.data.video.intrinsics import as_size, load_intrinsics, resize
 from ldc_jax.data.video.robotcar import read_depth_npy, read_frames
-from ldc_jax.data.video.splits import MAX_LISTED, item_index, missing_error, read_lines
+from ldc_jax.data.video.splits import MAX_LISTED, missing_error, read_lines
 
 LINE_FORMAT = "<frame t-1> <frame t> <frame t+1> <K file> [<gt file>]"
 GT_SUFFIXES = (".npy", ".png")

@@ -24,12 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from ldc_jax.data.image_io import DataError, read_rgb
+from ldc_jax.data.image_io import DataError, item_index, read_rgb
 from ldc_jax.data.video.intrinsics import as_size, load_intrinsics, resize
 from ldc_jax.data.video.robotcar import TRAIN_FRAME_IDS, read_depth_npy, read_frames
 from ldc_jax.data.video.splits import (
     SPLIT_DIR,
-    item_index,
     missing_error,
     read_lines,
     sequence_items,

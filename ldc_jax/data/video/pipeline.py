@@ -36,7 +36,7 @@ import grain
 import jax
 import numpy as np
 
-from ldc_jax.data.pipeline import Source
+from ldc_jax.data.pipeline import Source, padded_indices
 from ldc_jax.data.video.intrinsics import hflip, inverse, scale_intrinsics
 
 
@@ -179,13 +179,7 @@ def sequence_eval_batches(source: Source, *, batch_size: int) -> Iterator[dict[s
     """Every item once, in order: ``frames`` (B, F, H, W, 3) float32 in [0, 1], ``depth``
     (B, Hd, Wd) metres where the items have it, ``K`` (B, 4, 4) where they have it, ``mask``
     (B,) 0 on the padding (the last batch repeats its last item) and ``names``."""
-    n = len(source)
-    if n == 0:
-        raise ValueError("the evaluation source is empty")
-    for start in range(0, n, batch_size):
-        idx = list(range(start, min(start + batch_size, n)))
-        real = len(idx)
-        idx += [idx[-1]] * (batch_size - real)
+    for idx, real in padded_indices(len(source), batch_size):
         items = [source[i] for i in idx]
         batch: dict[str, Any] = {
             "frames": np.stack([it["frames"] for it in items]).astype(np.float32) / 255.0}

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ldc_jax.data.image_io import DataError, read_rgb
+from ldc_jax.data.image_io import DataError, item_index, read_rgb
 from ldc_jax.data.video.intrinsics import (
     as_size,
     center_crop,
@@ -30,7 +30,6 @@ from ldc_jax.data.video.intrinsics import (
     resize,
 )
 from ldc_jax.data.video.splits import (
-    item_index,
     missing_error,
     packaged_split,
     read_numbered_chunks,

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TypeVar
 
-from ldc_jax.data.image_io import DataError
+from ldc_jax.data.image_io import DataError, read_list_lines
 
 SPLIT_DIR = Path(__file__).resolve().parent / "split_files"
 MAX_LISTED = 20
@@ -28,18 +28,7 @@ def read_lines(path: str | Path) -> list[tuple[int, list[str]]]:
     """(line number, tokens) of each line of a list file that is not blank and does not start
     with ``#`` (after stripping). ``DataError`` naming the file when it is missing, unreadable
     or has no such line."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: list file does not exist")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: cannot read the list file ({type(e).__name__})") from e
-    out = []
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        line = line.strip()
-        if line and not line.startswith("#"):
-            out.append((lineno, line.split()))
+    out = [(lineno, line.split()) for lineno, line in read_list_lines(path)]
     if not out:
         raise DataError(f"{path}: list file is empty")
     return out
@@ -106,14 +95,3 @@ def missing_error(source: str | Path, what: str, entries: Sequence[str], total: 
     more = f"; ... and {len(entries) - MAX_LISTED} more" if len(entries) > MAX_LISTED else ""
     return DataError(f"{source}: {len(entries)} of {total} entries name a missing {what}: "
                      f"{shown}{more}")
-
-
-def item_index(index, n: int, source: str) -> int:
-    """``index`` (negative counts from the end) as a position in ``range(n)``; IndexError
-    naming ``source`` otherwise."""
-    i = int(index)
-    if i < 0:
-        i += n
-    if not 0 <= i < n:
-        raise IndexError(f"index {index} out of range for the {n} items of {source}")
-    return i
