@@ -32,7 +32,7 @@ from benchmarks.common import cpu_description, write_results  # noqa: E402
 from ldc_jax import sharding  # noqa: E402
 from ldc_jax.data.pipeline import TrainAugment, train_dataset  # noqa: E402
 from ldc_jax.train.run import build, initial_state  # noqa: E402
-from ldc_jax.train.seeds import seed_config, make_vmapped_step, stack_trees  # noqa: E402
+from ldc_jax.train.seeds import make_vmapped_step, seed_config, stack_trees  # noqa: E402
 
 
 def _time(fn, steps: int) -> tuple[float, float]:

@@ -21,14 +21,16 @@ class DataError(ValueError):
     """A data file that cannot be used; the message names it and says why."""
 
 
-def item_index(index, n: int, source: str) -> int:
+def item_index(index, n: int, source: object) -> int:
     """A random-access source's ``index`` (negative counts from the end) as a position in
-    ``range(n)``; IndexError naming ``source`` otherwise."""
+    ``range(n)``; IndexError naming ``source`` (a string, or the source itself: its repr is
+    only made for the error) otherwise."""
     i = int(index)
     if i < 0:
         i += n
     if not 0 <= i < n:
-        raise IndexError(f"index {index} out of range for the {n} items of {source}")
+        what = source if isinstance(source, str) else repr(source)
+        raise IndexError(f"index {index} out of range for the {n} items of {what}")
     return i
 
 

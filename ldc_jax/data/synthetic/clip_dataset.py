@@ -67,7 +67,7 @@ class SyntheticClipSource:
         return self.num
 
     def __getitem__(self, index) -> dict:
-        i = item_index(index, self.num, repr(self))
+        i = item_index(index, self.num, self)
         lo = min(self.frame_ids)
         clip = render_clip(i, self.seed, self.split, max(self.frame_ids) - lo + 1, self.config)
         order = [f - lo for f in self.frame_ids]

@@ -38,7 +38,7 @@ class SyntheticNightSource:
         return self.num
 
     def __getitem__(self, index) -> dict:
-        i = item_index(index, self.num, repr(self))
+        i = item_index(index, self.num, self)
         return generate(i, self.seed, self.split, self.config)
 
     def __repr__(self) -> str:

@@ -88,7 +88,7 @@ class SequenceList:
         return len(self.names)
 
     def __getitem__(self, index) -> dict[str, Any]:
-        i = item_index(index, len(self.names), repr(self))
+        i = item_index(index, len(self.names), self)
         frames = read_frames([Path(self.frames[i][_SLOT[f]]) for f in self.frame_ids])
         k = self.K[self.k_files[i]]
         if self.size is not None:

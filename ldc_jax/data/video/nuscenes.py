@@ -140,7 +140,7 @@ class NuScenesSequences:
         return len(self.names)
 
     def __getitem__(self, index) -> dict[str, Any]:
-        i = item_index(index, len(self.names), repr(self))
+        i = item_index(index, len(self.names), self)
         if self.split == "test":
             frame = read_rgb(self.images[i])
             if self.size is not None:

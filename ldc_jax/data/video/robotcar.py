@@ -193,7 +193,7 @@ class RobotCarSequences:
         return len(self.items)
 
     def __getitem__(self, index) -> dict[str, Any]:
-        i = item_index(index, len(self.items), repr(self))
+        i = item_index(index, len(self.items), self)
         stamps = self.items[i]
         paths = [self._path("rgb", s, ".png") for s in stamps]
         frames = read_frames(paths)
