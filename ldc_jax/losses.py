@@ -92,17 +92,22 @@ def ycbcr(x: jax.Array, *, mode: YCbCrMode = "true") -> jax.Array:
     raise ValueError(f"mode must be 'true' or 'released', got {mode!r}")
 
 
-def _shift_pair(a: jax.Array, dy: int, dx: int) -> tuple[jax.Array, jax.Array]:
-    """(a[p], a[p + (dy, dx)]) over the positions where both exist."""
-    h, w = a.shape[1:3]
-    ys, yt = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
-    xs, xt = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
-    return a[:, ys, xs], a[:, yt, xt]
-
-
 SMOOTH_OFFSETS: tuple[tuple[int, int], ...] = tuple(
     (dy, dx) for dy in range(-2, 3) for dx in range(-2, 3) if (dy, dx) != (0, 0)
 )
+
+
+def _offset_weights(n: int, h: int, w: int) -> np.ndarray:
+    """(24, 1, H, W): for each of ``SMOOTH_OFFSETS`` o, ``1 / (N * pairs_o)`` where the
+    neighbour ``p + o`` lies inside the image, 0 elsewhere: the per-offset means as one sum."""
+    out = np.zeros((len(SMOOTH_OFFSETS), 1, h, w), np.float32)
+    for k, (dy, dx) in enumerate(SMOOTH_OFFSETS):
+        rows = slice(max(-dy, 0), h - max(dy, 0))
+        cols = slice(max(-dx, 0), w - max(dx, 0))
+        pairs = (h - abs(dy)) * (w - abs(dx))
+        if pairs > 0:
+            out[k, 0, rows, cols] = 1.0 / (n * pairs)
+    return out
 
 
 def sci_smoothness(
@@ -114,20 +119,28 @@ def sci_smoothness(
     with ``w_o(p) = exp(-sum_c |Y_c(p + o) - Y_c(p)|^2 / (2 sigma^2))``, each mean over
     the pixels whose neighbour ``p + o`` lies inside the image (as released).
 
+    The 24 neighbours are taken from one zero-padded copy and reduced together, each
+    offset's mean becoming a weight of one sum (``_offset_weights``): one fused reduction
+    in place of 24, which the compiler handles several times faster when the loss runs
+    at many scales (depth estimation's enhancer).
+
     Args:
       illumination: (N, H, W, C) the estimate m.
       stage_input: (N, H, W, C) the stage input whose YCbCr gives the weights.
     """
     guide = ycbcr(stage_input, mode=ycbcr_mode).astype(jnp.float32)
     m = illumination.astype(jnp.float32)
+    n, h, w = m.shape[:3]
+    pad = ((0, 0), (2, 2), (2, 2), (0, 0))
+    guide_p, m_p = jnp.pad(guide, pad), jnp.pad(m, pad)
+
+    def neighbours(x: jax.Array) -> jax.Array:  # (24, N, H, W, C)
+        return jnp.stack([x[:, 2 + dy:2 + dy + h, 2 + dx:2 + dx + w] for dy, dx in SMOOTH_OFFSETS])
+
     scale = -1.0 / (2.0 * sigma * sigma)
-    total = jnp.zeros((), jnp.float32)
-    for dy, dx in SMOOTH_OFFSETS:
-        g0, g1 = _shift_pair(guide, dy, dx)
-        m0, m1 = _shift_pair(m, dy, dx)
-        weight = jnp.exp(jnp.sum(jnp.square(g1 - g0), axis=-1) * scale)
-        total = total + jnp.mean(weight * jnp.sum(jnp.abs(m1 - m0), axis=-1))
-    return total
+    weight = jnp.exp(jnp.sum(jnp.square(neighbours(guide_p) - guide), axis=-1) * scale)
+    diff = jnp.sum(jnp.abs(neighbours(m_p) - m), axis=-1)
+    return jnp.sum(weight * diff * jnp.asarray(_offset_weights(n, h, w)))
 
 
 def sci_fidelity(illumination: jax.Array, stage_input: jax.Array) -> jax.Array:

@@ -25,7 +25,6 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import nnx
@@ -37,7 +36,7 @@ from ldc_jax.data.pipeline import train_iterator
 from ldc_jax.enhance.inference import enhance_image
 from ldc_jax.models import checkpoint as model_checkpoint
 from ldc_jax.models import functional
-from ldc_jax.models.enhancer import SCITestModel, StagedEnhancer, sci_enhancer
+from ldc_jax.models.enhancer import SCITestModel, StagedEnhancer, sci_enhancer, sci_init_
 from ldc_jax.train import step as ts
 from ldc_jax.train.checkpoint import TrainCheckpointer
 from ldc_jax.train.loop import Logger, run_loop
@@ -55,18 +54,6 @@ def make_enhancer(model_cfg: Any, seed: int) -> StagedEnhancer:
     )
     sci_init_(model, seed)
     return model
-
-
-def sci_init_(model: StagedEnhancer, seed: int) -> None:
-    """SCI's ``weights_init`` on the modules its ``train.py`` applies it to: conv kernels
-    N(0, 0.02), biases 0 (BN scales are drawn N(1, 0.02) at construction)."""
-    rng = np.random.default_rng(seed + 7919)
-    e, c = model.enhance, model.calibrate
-    for conv in (e.in_conv, e.block.conv, e.out_conv, c.in_conv.conv, c.block_a.conv, c.block_b.conv, c.out_conv):
-        kernel = conv.kernel[...]
-        conv.kernel[...] = jnp.asarray(rng.normal(0.0, 0.02, kernel.shape), kernel.dtype)
-        if conv.bias is not None:
-            conv.bias[...] = jnp.zeros_like(conv.bias[...])
 
 
 def make_optimizer(optim_cfg: Any) -> optax.GradientTransformation:

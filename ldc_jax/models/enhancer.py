@@ -10,6 +10,7 @@ from typing import Literal
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import nnx
 
 from ldc_jax.models.layers import BatchNorm, Conv, ConvBN, PReLU, _host_rng
@@ -212,6 +213,18 @@ def sci_enhancer(
     return StagedEnhancer(enhance, CalibrateNetwork(3, 16, 3, **kw), stages=stages, r_squash="clamp", use_scan=use_scan)
 
 
+def sci_init_(model: StagedEnhancer, seed: int) -> None:
+    """SCI's ``weights_init`` on the modules its ``train.py`` applies it to: conv kernels
+    N(0, 0.02), biases 0 (BN scales are drawn N(1, 0.02) at construction)."""
+    rng = np.random.default_rng(seed + 7919)
+    e, c = model.enhance, model.calibrate
+    for conv in (e.in_conv, e.block.conv, e.out_conv, c.in_conv.conv, c.block_a.conv, c.block_b.conv, c.out_conv):
+        kernel = conv.kernel[...]
+        conv.kernel[...] = jnp.asarray(rng.normal(0.0, 0.02, kernel.shape), kernel.dtype)
+        if conv.bias is not None:
+            conv.bias[...] = jnp.zeros_like(conv.bias[...])
+
+
 class SCITestModel(nnx.Module):
     """SCI's test-time network (``Finetunemodel``): the enhance network alone.
 
@@ -246,4 +259,5 @@ __all__ = [
     "StagedEnhancer",
     "ldcnet_enhancer",
     "sci_enhancer",
+    "sci_init_",
 ]

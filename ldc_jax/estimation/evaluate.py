@@ -1,0 +1,130 @@
+"""Evaluate a depth-estimation model on a config's test split by STEPS's protocol.
+
+For each test frame the model predicts the disparity of the full frame; ``disp_to_depth``
+(0.1-100 m) turns it into depth, which is resized to the ground truth's size by nearest
+neighbour (STEPS's ``interpolate(mode="nearest")``), after the ground truth's centre crop
+where ``eval.crop`` names one (RobotCar: 1152 x 640). Then per-image median scaling, the
+mask ``eval.min_depth < gt < eval.max_depth``, and the per-image means of
+``estimation.metrics``. Writes ``metrics.json`` (``per_image_mean`` with ``METRIC_KEYS``)
+and ``panels/`` (night input, enhanced, illumination, uncertain-pixel mask, disparity, GT
+depth, absolute relative error).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import cv2
+import jax
+import numpy as np
+from flax import nnx
+
+from ldc_jax.data.video.pipeline import sequence_eval_batches
+from ldc_jax.data.video.sources import make_sequence_sources
+from ldc_jax.estimation.geometry import disp_to_depth
+from ldc_jax.estimation.losses import uncertain_pixel_mask
+from ldc_jax.estimation.metrics import (
+    centre_crop_gt,
+    estimation_image_metrics,
+    mean_metrics,
+    resize_prediction,
+)
+from ldc_jax.estimation.model import EstimationNet
+from ldc_jax.estimation.predictions import write_metrics_json
+from ldc_jax.evaluate.panels import _rgb_to_bgr8, _titled, colorize_depth
+
+
+def make_predict(model: EstimationNet) -> Callable[[jax.Array], dict[str, jax.Array]]:
+    """A jitted ``colour (B, H, W, 3) -> {"depth", "disp", "illumination", "enhanced", "mask"}``,
+    all (B, H, W, 1) but ``enhanced`` (B, H, W, 3); depth in metres, before median scaling."""
+    graphdef, state = nnx.split(model)
+
+    @jax.jit
+    def predict(state, colour):
+        net = nnx.merge(graphdef, state)
+        illumination, enhanced, _, illus = net.enhance(colour)
+        guide = illumination if net.config.fusion == "iaicd" else None
+        disp = net.depth(enhanced, guide)[0]
+        _, depth = disp_to_depth(disp, 0.1, 100.0)
+        mask = uncertain_pixel_mask(illus[-1]) if illus else jax.numpy.ones_like(disp)
+        return {"depth": depth, "disp": disp, "illumination": illumination, "enhanced": enhanced, "mask": mask}
+
+    return lambda colour: predict(state, colour)
+
+
+def estimation_panel(rgb: np.ndarray, out: dict[str, np.ndarray], gt: np.ndarray, pred_scaled: np.ndarray,
+                     max_depth: float) -> np.ndarray:
+    """One row of tiles (BGR uint8) at the input's size; ``gt`` and ``pred_scaled`` at the
+    ground truth's size are resized to it for display."""
+    h, w = rgb.shape[:2]
+    size = (w, h)
+    gt_show = cv2.resize(gt.astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
+    pred_show = cv2.resize(pred_scaled.astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
+    valid = gt_show > 0
+    err = np.where(valid, np.abs(pred_show - gt_show) / np.maximum(gt_show, 1e-6), 0.0)
+    disp = out["disp"][..., 0]
+    tiles = [
+        _titled(_rgb_to_bgr8(rgb), "night input"),
+        _titled(_rgb_to_bgr8(out["enhanced"]), "enhanced"),
+        _titled(_rgb_to_bgr8(out["illumination"]), "illumination"),
+        _titled(_rgb_to_bgr8(out["mask"]), "uncertain-pixel mask"),
+        _titled(cv2.applyColorMap((np.clip(disp / max(disp.max(), 1e-6), 0, 1) * 255).astype(np.uint8),
+                                  cv2.COLORMAP_MAGMA), "disparity"),
+        _titled(colorize_depth(gt_show, max_depth), f"GT depth (0-{max_depth:g} m)"),
+        _titled(colorize_depth(np.where(valid, err, 0.0), 0.5), "abs rel error (0-0.5)"),
+    ]
+    return np.concatenate(tiles, axis=1)
+
+
+def evaluate_model(model: EstimationNet, config: Any, out_dir: str | Path, *,
+                   log: Callable[[str], None] = print) -> dict:
+    """Score ``model`` (evaluation mode) on ``config.data``'s test split into ``out_dir``."""
+    out_dir = Path(out_dir)
+    ev = config.eval
+    source, _ = make_sequence_sources(config.data, "test", seed=config.seed)
+    predict = make_predict(model)
+    crop = tuple(int(v) for v in ev.crop) if len(ev.crop) else None
+    per_image: dict[str, dict] = {}
+    panels: list[np.ndarray] = []
+    limit = ev.max_samples or len(source)
+    for batch in sequence_eval_batches(source, batch_size=ev.batch_size):
+        if "depth" not in batch:
+            raise ValueError(f"the test split of data.name={config.data.name!r} has no ground-truth depth")
+        out = jax.device_get(predict(batch["frames"][:, 0]))
+        for i, name in enumerate(batch["names"]):
+            if len(per_image) >= limit:
+                break
+            gt = batch["depth"][i]
+            if crop is not None:
+                gt = centre_crop_gt(gt, *crop)
+            pred = resize_prediction(out["depth"][i], gt.shape[:2])
+            m = estimation_image_metrics(pred, gt, min_depth=ev.min_depth, max_depth=ev.max_depth,
+                                         median_scaling=ev.median_scaling)
+            per_image[name] = m
+            if len(panels) < ev.num_panels:
+                scaled = np.clip(pred * m["ratio"], ev.min_depth, ev.max_depth)
+                panels.append(estimation_panel(batch["frames"][i, 0], {k: v[i] for k, v in out.items()},
+                                               gt, scaled, ev.max_depth))
+        if len(per_image) >= limit:
+            break
+    result = {
+        "per_image_mean": mean_metrics(list(per_image.values())),
+        "n_images": len(per_image),
+        "median_scaling": bool(ev.median_scaling),
+        "min_depth": float(ev.min_depth),
+        "max_depth": float(ev.max_depth),
+        "crop": None if crop is None else list(crop),
+        "model_config": {k: v for k, v in vars(model.config).items()} if hasattr(model, "config") else {},
+        "per_image": per_image,
+    }
+    write_metrics_json(result, out_dir)
+    if panels:
+        (out_dir / "panels").mkdir(parents=True, exist_ok=True)
+        for k, panel in enumerate(panels):
+            cv2.imwrite(str(out_dir / "panels" / f"{k:03d}.png"), panel)
+    pm = result["per_image_mean"]
+    log(f"eval ({len(per_image)} images): Abs Rel {pm['abs_rel']:.3f}, RMSE {pm['rmse']:.3f} m, "
+        f"delta1 {pm['delta1']:.3f}")
+    return result
