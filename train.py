@@ -1,5 +1,8 @@
 """Train LDCNet: ``python train.py --config configs/demo.py --workdir runs/demo [--config.train.batch_size=8]``.
 
+Configs with ``task = "estimation"`` (``configs/estimation_*.py``) train night depth
+estimation instead (``ldc_jax.estimation.run``).
+
 Rerunning the same command resumes from the latest checkpoint in the workdir.
 Multi-host: pass ``--coordinator host:port --num_processes N --process_id I``
 (or set JAX's cluster environment) to call ``jax.distributed.initialize``.
@@ -34,7 +37,10 @@ def main(argv: list[str]) -> None:
         )
     # Imported after flag parsing, so that --help and a bad flag answer before JAX starts up.
     from ldc_jax.compile_cache import enable_compilation_cache  # noqa: PLC0415
-    from ldc_jax.train.run import train_and_evaluate  # noqa: PLC0415
+    if _CONFIG.value.get("task", "completion") == "estimation":
+        from ldc_jax.estimation.run import train_and_evaluate  # noqa: PLC0415
+    else:
+        from ldc_jax.train.run import train_and_evaluate  # noqa: PLC0415
 
     enable_compilation_cache(_CACHE.value)
 

@@ -152,7 +152,9 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     state = EstimationState(step=zero, params=params, batch_stats=batch_stats, opt_state=tx.init(params),
                             disc_params=disc_params, disc_opt_state=disc_opt, pool=pool,
                             day_params=day_params, day_batch_stats=day_stats, skipped=zero, skipped_total=zero)
-    state = sharding.replicate(mesh, state)
+    # One buffer per leaf (the counters and optimiser moments would otherwise share some),
+    # since the step donates the state.
+    state = sharding.replicate(mesh, jax.tree.map(lambda x: jnp.array(x, copy=True), state))
     ckpt = TrainCheckpointer(workdir / "checkpoints", keep=config.train.keep_checkpoints)
     if ckpt.latest_step() is not None:
         start, state = ckpt.restore(state, data)
