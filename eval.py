@@ -3,6 +3,7 @@
     python eval.py --config configs/demo.py --checkpoint runs/demo/model --out runs/demo/report
     python eval.py --predictions DIR --groundtruth DIR [--images DIR] [--out DIR]   # any method's 16-bit PNGs
     python eval.py --task estimation --predictions DIR --groundtruth DIR [--max-depth 60] [--no-median-scaling]
+    python eval.py --task estimation --config configs/estimation_demo.py --checkpoint runs/est/model [--out DIR]
 
 The first form evaluates a model checkpoint (trained, or converted with
 ``python -m ldc_jax.convert``) on the config's test split, with the classical
@@ -11,7 +12,8 @@ coloured predictions, panels and report.md. The second is the KITTI-devkit-like
 mode over saved depth maps. The third scores monocular depth estimates (``.npy`` metres
 or disparity, or 16-bit PNGs) by STEPS's protocol, per-image median scaling included,
 into OUT/metrics.json (``ldc_jax.estimation.predictions``; OUT defaults to
-PREDICTIONS/../eval).
+PREDICTIONS/../eval). The fourth evaluates an exported depth-estimation model on its
+config's test split by the same protocol (``ldc_jax.estimation.evaluate``), with panels.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ _IMAGES = flags.DEFINE_string("images", None, "optional RGB images (same names) 
 _NO_BASELINE = flags.DEFINE_bool("no_baseline", False, "skip the IP-Basic baseline")
 _CACHE = flags.DEFINE_bool("compile_cache", True, "JAX's persistent compilation cache (ldc_jax.compile_cache)")
 _TASK = flags.DEFINE_enum("task", "completion", ["completion", "estimation"],
-                          "completion: depth completion; estimation: monocular depth (saved predictions)")
+                          "completion: depth completion; estimation: monocular depth (a model or saved predictions)")
 _MAX_DEPTH = flags.DEFINE_float("max-depth", 60.0, "estimation: valid ground truth is below this (m)")
 _NO_MEDIAN = flags.DEFINE_bool("no-median-scaling", False, "estimation: no per-image median scaling")
 _PRED_KIND = flags.DEFINE_enum("pred-kind", "depth", ["depth", "disparity"],
@@ -49,6 +51,23 @@ def main(argv: list[str]) -> None:
     from ldc_jax.evaluate.run import evaluate_checkpoint  # noqa: PLC0415
 
     enable_compilation_cache(_CACHE.value)
+
+    if _TASK.value == "estimation" and not (_PRED.value or _GT.value):
+        workdir = Path(_WORKDIR.value) if _WORKDIR.value else None
+        ckpt = Path(_CKPT.value) if _CKPT.value else (workdir / "model" if workdir else None)
+        if ckpt is None:
+            raise app.UsageError("--task estimation: give --checkpoint (or --workdir), or --predictions "
+                                 "with --groundtruth")
+        from ldc_jax.estimation.evaluate import evaluate_model  # noqa: PLC0415
+        from ldc_jax.estimation.predictions import format_markdown  # noqa: PLC0415
+        from ldc_jax.estimation.run import load_estimation_model  # noqa: PLC0415
+
+        out = Path(_OUT.value) if _OUT.value else ckpt.resolve().parent / "eval"
+        with input_errors_in_one_line("eval.py"):
+            result = evaluate_model(load_estimation_model(ckpt), _CONFIG.value, out)
+        print(format_markdown(result), end="")
+        print(f"metrics: {out / 'metrics.json'}")
+        return
 
     if _TASK.value == "estimation":
         if not (_PRED.value and _GT.value):
