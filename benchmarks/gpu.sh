@@ -75,5 +75,6 @@ if [[ " $* " != *" --dry-run "* ]]; then
   timeout 150 "$PY" "$ROOT/benchmarks/vmap_seeds.py" --seeds 2,4 --steps 5 \
     --out "$OUT_DIR/vmap_seeds_gpu.json" || status=$?
 fi
+timeout 450 "$PY" "$ROOT/benchmarks/estimation_step.py" $([[ " $* " == *" --dry-run "* ]] && echo --dry-run) --timeout 420 --json "$OUT_DIR/estimation_step_gpu.json" || status=$?
 echo "[gpu.sh] done in $((SECONDS - START)) s, status $status, results in $OUT_DIR"
 exit "$status"
