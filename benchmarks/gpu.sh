@@ -74,7 +74,9 @@ status=0
 if [[ " $* " != *" --dry-run "* ]]; then
   timeout 150 "$PY" "$ROOT/benchmarks/vmap_seeds.py" --seeds 2,4 --steps 5 \
     --out "$OUT_DIR/vmap_seeds_gpu.json" || status=$?
+  # Depth estimation's night step (LDCNet with the prior) at 320 x 576, batch 4.
+  timeout 165 "$PY" "$ROOT/benchmarks/estimation_step.py" --variants ldcnet --runs 2 --timeout 150 \
+    --json "$OUT_DIR/estimation_step_gpu.json" || status=$?
 fi
-timeout 450 "$PY" "$ROOT/benchmarks/estimation_step.py" $([[ " $* " == *" --dry-run "* ]] && echo --dry-run) --timeout 420 --json "$OUT_DIR/estimation_step_gpu.json" || status=$?
 echo "[gpu.sh] done in $((SECONDS - START)) s, status $status, results in $OUT_DIR"
 exit "$status"

@@ -193,6 +193,8 @@ def test_day_stage_resumes_exactly_and_night_stage_trains_with_its_prior(tmp_pat
     trained = json.loads((night / "eval" / "metrics.json").read_text())
     assert set(trained["per_image_mean"]) >= {"abs_rel", "sq_rel", "rmse", "rmse_log", "delta1", "delta2", "delta3"}
     assert (night / "eval" / "panels" / "000.png").exists()
+    luma = trained["breakdown"]["luma"]  # dark / normal / over-exposed partition the valid pixels
+    assert sum(v["count"] for v in luma.values()) == sum(m["n_pixels"] for m in trained["per_image"].values())
     out = tmp_path / "again"
     run_python(["eval.py", "--task", "estimation", "--config", "configs/estimation_tiny.py",
                 "--checkpoint", str(night / "model"), "--out", str(out)])

@@ -7,7 +7,9 @@ where ``eval.crop`` names one (RobotCar: 1152 x 640). Then per-image median scal
 mask ``eval.min_depth < gt < eval.max_depth``, and the per-image means of
 ``estimation.metrics``. Writes ``metrics.json`` (``per_image_mean`` with ``METRIC_KEYS``)
 and ``panels/`` (night input, enhanced, illumination, uncertain-pixel mask, disparity, GT
-depth, absolute relative error).
+depth, absolute relative error). ``breakdown`` is depth completion's night-aware one
+(``metrics.depth.DepthMetrics``: dark / normal / over-exposed pixels by the input's luma,
+and ground-truth depth bins, pooled over pixels) of the median-scaled predictions.
 """
 
 from __future__ import annotations
@@ -34,6 +36,12 @@ from ldc_jax.estimation.metrics import (
 from ldc_jax.estimation.model import EstimationNet
 from ldc_jax.estimation.predictions import write_metrics_json
 from ldc_jax.evaluate.panels import _rgb_to_bgr8, _titled, colorize_depth
+from ldc_jax.metrics.depth import DepthMetrics
+
+
+def grey_u8(rgb: np.ndarray) -> np.ndarray:
+    """(H, W, 3) RGB in [0, 1] -> (H, W) uint8 luma (OpenCV's weights), the breakdown's luma."""
+    return cv2.cvtColor((np.clip(rgb, 0, 1) * 255).round().astype(np.uint8), cv2.COLOR_RGB2GRAY)
 
 
 def make_predict(model: EstimationNet) -> Callable[[jax.Array], dict[str, jax.Array]]:
@@ -87,6 +95,7 @@ def evaluate_model(model: EstimationNet, config: Any, out_dir: str | Path, *,
     predict = make_predict(model)
     crop = tuple(int(v) for v in ev.crop) if len(ev.crop) else None
     per_image: dict[str, dict] = {}
+    night_aware = DepthMetrics()
     panels: list[np.ndarray] = []
     limit = ev.max_samples or len(source)
     for batch in sequence_eval_batches(source, batch_size=ev.batch_size):
@@ -103,8 +112,11 @@ def evaluate_model(model: EstimationNet, config: Any, out_dir: str | Path, *,
             m = estimation_image_metrics(pred, gt, min_depth=ev.min_depth, max_depth=ev.max_depth,
                                          median_scaling=ev.median_scaling)
             per_image[name] = m
+            scaled = np.clip(pred * m["ratio"], ev.min_depth, ev.max_depth)
+            rgb = batch["frames"][i, 0]  # readers crop the frames as the ground truth is cropped here
+            luma = cv2.resize(grey_u8(rgb), (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_AREA)
+            night_aware.add(scaled, gt, luma=luma, mask=(gt > ev.min_depth) & (gt < ev.max_depth), name=name)
             if len(panels) < ev.num_panels:
-                scaled = np.clip(pred * m["ratio"], ev.min_depth, ev.max_depth)
                 panels.append(estimation_panel(batch["frames"][i, 0], {k: v[i] for k, v in out.items()},
                                                gt, scaled, ev.max_depth))
         if len(per_image) >= limit:
@@ -117,6 +129,7 @@ def evaluate_model(model: EstimationNet, config: Any, out_dir: str | Path, *,
         "max_depth": float(ev.max_depth),
         "crop": None if crop is None else list(crop),
         "model_config": {k: v for k, v in vars(model.config).items()} if hasattr(model, "config") else {},
+        "breakdown": night_aware.result()["breakdown"],
         "per_image": per_image,
     }
     write_metrics_json(result, out_dir)
