@@ -69,7 +69,7 @@ command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi --query-gpu=name,memory.tota
 
 status=0
 "$PY" "$ROOT/benchmarks/gpu_suite.py" --out-dir "$OUT_DIR" --budget-s "${LDC_GPU_BUDGET_S:-270}" "$@" || status=$?
-# Seeds as a vmapped axis (issue 26): k seeds of the ablation config as one program against
+# Seeds as a vmapped axis: k seeds of the ablation config as one program against
 # k steps one after the other; on the CPU the stacked step is slower, on a GPU it should not be.
 if [[ " $* " != *" --dry-run "* ]]; then
   timeout 150 "$PY" "$ROOT/benchmarks/vmap_seeds.py" --seeds 2,4 --steps 5 \

@@ -70,10 +70,7 @@ def load_estimation_model(directory: str | Path) -> EstimationNet:
     meta = model_checkpoint.read_metadata(directory)
     if meta.get("model") != "estimation":
         raise DataError(f"{directory}: holds a {meta.get('model')!r} model, not a depth-estimation one")
-    cfg = EstimationConfig.from_mapping(meta["model_config"])
-    model = nnx.eval_shape(lambda: EstimationNet(cfg))
-    set_mode(model, train=False)
-    return model_checkpoint.restore_into(directory, model)
+    return model_checkpoint.load_model(directory)
 
 
 def export_model(directory: Path, model_cfg: EstimationConfig, graphdef: nnx.GraphDef,

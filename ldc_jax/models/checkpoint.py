@@ -2,7 +2,7 @@
 
 Layout of a model checkpoint directory::
 
-    DIR/ldc_jax.json   {"model": "ldcnet" | "sci", "model_config": {...}, ...}
+    DIR/ldc_jax.json   {"model": "ldcnet" | "sci" | "estimation", "model_config": {...}, ...}
     DIR/state/         orbax StandardCheckpointer tree (params and batch stats)
 
 ``train.py --config.init_from=DIR`` and ``eval.py`` read this layout.
@@ -18,6 +18,7 @@ import jax
 import orbax.checkpoint as ocp
 from flax import nnx
 
+from ldc_jax.estimation.model import EstimationConfig, EstimationNet, set_mode
 from ldc_jax.models.enhancer import sci_test_model
 from ldc_jax.models.ldcnet import LDCNet, LDCNetConfig
 
@@ -63,7 +64,8 @@ def restore_into(directory: str | Path, model: nnx.Module) -> nnx.Module:
 
 
 def load_model(directory: str | Path, **config_overrides: Any) -> nnx.Module:
-    """The model saved under ``directory`` (LDCNet or SCI's test-time network).
+    """The model saved under ``directory`` (LDCNet, SCI's test-time network, or a
+    depth-estimation network in evaluation mode).
 
     ``config_overrides`` change non-structural LDCNet fields (e.g. ``size_policy="pad"``).
     """
@@ -81,6 +83,10 @@ def load_model(directory: str | Path, **config_overrides: Any) -> nnx.Module:
         model = nnx.eval_shape(
             lambda: sci_test_model(channels, layers, ricd=ricd, ricd_kernels=kernels, rngs=nnx.Rngs(0))
         )
+    elif kind == "estimation":
+        cfg = EstimationConfig.from_mapping(meta["model_config"])
+        model = nnx.eval_shape(lambda: EstimationNet(cfg))
+        set_mode(model, train=False)
     else:
         raise ValueError(f"{directory}: unknown model kind {kind!r} in {META_FILE}")
     return restore_into(directory, model)
