@@ -1,8 +1,10 @@
-"""Night self-supervised monocular depth estimation (STEPS on Monodepth2): the camera
-geometry that synthesises a view from depth and pose, the photometric and smoothness
-losses, and STEPS's evaluation metrics (``metrics``; ``predictions`` scores folders of
-saved predictions, ``python -m ldc_jax.estimation.predictions``). Models and training
-come later."""
+"""Night self-supervised monocular depth estimation (STEPS on Monodepth2, with LDCNet's
+RICD and IAICD): the camera geometry that synthesises a view from depth and pose, the
+photometric and smoothness losses, STEPS's evaluation metrics (``metrics``; ``predictions``
+scores folders of saved predictions, ``python -m ldc_jax.estimation.predictions``), the
+networks (``networks``, ``model``), the objective and train steps (``objective``, ``gan``,
+``train_step``), the run ``train.py`` drives (``run``), its evaluation (``evaluate``) and
+the comparison of the paper's table (``report``, ``python -m ldc_jax.estimation.report``)."""
 
 from ldc_jax.estimation.geometry import (
     backproject,
