@@ -1,13 +1,14 @@
-"""``python -m ldc_jax.predict --checkpoint DIR --image rgb.png --sparse sparse.png --output dense.png``.
+"""``python -m ldc_jax.predict --checkpoint DIR --image rgb.png --sparse sparse.png --output dense.png``
+(or ``--velodyne X.bin`` with KITTI calibration, or ``--images DIR`` for a folder).
 
 The code is in ``ldc_jax.evaluate.predict``, whose public functions are re-exported here.
 """
 
 import sys
 
-from ldc_jax.evaluate.predict import main, predict_depth
+from ldc_jax.evaluate.predict import main, make_predictor, predict_depth, sparse_from_velodyne
 
-__all__ = ["main", "predict_depth"]
+__all__ = ["main", "make_predictor", "predict_depth", "sparse_from_velodyne"]
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -105,10 +105,11 @@ def read_kitti_velodyne(path: str | Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: velodyne scan does not exist")
+    size = path.stat().st_size
+    if size % 16:  # np.fromfile would silently drop a trailing partial float
+        raise DataError(f"{path}: velodyne scan is {size} bytes, not a multiple of 4 float32 values "
+                        f"(16 bytes a point: truncated, or not a KITTI .bin)")
     raw = np.fromfile(path, dtype="<f4")
-    if raw.size % 4:
-        raise DataError(f"{path}: velodyne scan holds {raw.size} floats, not a multiple of 4 "
-                        f"(truncated, or not a KITTI .bin)")
     return raw.reshape(-1, 4).astype(np.float32, copy=False)
 
 
@@ -130,7 +131,10 @@ def _read_calib_txt(path: Path) -> dict[str, np.ndarray]:
 
 def _calib_entry(values: dict, key: str, size: int, path: Path) -> np.ndarray:
     if key not in values:
-        raise DataError(f"{path}: no {key} entry (is this a KITTI raw calibration file?)")
+        keys = list(values)
+        found = ", ".join(keys[:8]) + (f" and {len(keys) - 8} more" if len(keys) > 8 else "")
+        found = found or "no numeric entries"
+        raise DataError(f"{path}: no {key} entry (is this a KITTI raw calibration file? it holds {found})")
     v = values[key]
     if v.size != size:
         raise DataError(f"{path}: {key} has {v.size} values, expected {size}")
