@@ -62,11 +62,21 @@ def make_predict(model: EstimationNet) -> Callable[[jax.Array], dict[str, jax.Ar
     return lambda colour: predict(state, colour)
 
 
+PANEL_MIN_WIDTH = 192  # small inputs are enlarged (nearest) so that the tiles and titles stay legible
+
+
 def estimation_panel(rgb: np.ndarray, out: dict[str, np.ndarray], gt: np.ndarray, pred_scaled: np.ndarray,
                      max_depth: float) -> np.ndarray:
-    """One row of tiles (BGR uint8) at the input's size; ``gt`` and ``pred_scaled`` at the
-    ground truth's size are resized to it for display."""
+    """One row of tiles (BGR uint8) at the input's size (an integer multiple of it below
+    ``PANEL_MIN_WIDTH``); ``gt`` and ``pred_scaled`` at the ground truth's size are resized
+    to it for display."""
     h, w = rgb.shape[:2]
+    k = -(-PANEL_MIN_WIDTH // w)
+    if k > 1:
+        def up(x: np.ndarray) -> np.ndarray:
+            return np.repeat(np.repeat(x, k, axis=0), k, axis=1)
+
+        rgb, out, h, w = up(rgb), {key: up(v) for key, v in out.items()}, h * k, w * k
     size = (w, h)
     gt_show = cv2.resize(gt.astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
     pred_show = cv2.resize(pred_scaled.astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
@@ -77,11 +87,11 @@ def estimation_panel(rgb: np.ndarray, out: dict[str, np.ndarray], gt: np.ndarray
         _titled(_rgb_to_bgr8(rgb), "night input"),
         _titled(_rgb_to_bgr8(out["enhanced"]), "enhanced"),
         _titled(_rgb_to_bgr8(out["illumination"]), "illumination"),
-        _titled(_rgb_to_bgr8(out["mask"]), "uncertain-pixel mask"),
+        _titled(_rgb_to_bgr8(out["mask"]), "uncertain mask"),
         _titled(cv2.applyColorMap((np.clip(disp / max(disp.max(), 1e-6), 0, 1) * 255).astype(np.uint8),
                                   cv2.COLORMAP_MAGMA), "disparity"),
-        _titled(colorize_depth(gt_show, max_depth), f"GT depth (0-{max_depth:g} m)"),
-        _titled(colorize_depth(np.where(valid, err, 0.0), 0.5), "abs rel error (0-0.5)"),
+        _titled(colorize_depth(gt_show, max_depth), f"GT 0-{max_depth:g} m"),
+        _titled(colorize_depth(np.where(valid, err, 0.0), 0.5), "abs rel err 0-0.5"),
     ]
     return np.concatenate(tiles, axis=1)
 
