@@ -117,7 +117,35 @@ def verdict(summary: dict[str, dict[str, tuple[float, float]]]) -> str:
         word = "beats" if gain > spread else "does not beat"
         parts.append(f"on {key} LDCNet {word} Monodepth2 beyond the seed spread "
                      f"(difference {gain:+.3f} in its favour, spreads summed {spread:.3f})")
-    return "; ".join(parts) + "."
+    text = "; ".join(parts) + "."
+    return text[0].upper() + text[1:]
+
+
+def photometric_trend(run_dir: Path, window: int = 30) -> tuple[float, float] | None:
+    """The mean view-synthesis loss of a run's first and last ``window`` logged steps
+    (``metrics.jsonl``): whether the run learned geometry at all."""
+    path = run_dir / "metrics.jsonl"
+    if not path.exists():
+        return None
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    values = [(r["step"], r["photometric"]) for r in rows if "photometric" in r]
+    if not values:
+        return None
+    last = values[-1][0]
+    first = [v for step, v in values if step <= window]
+    final = [v for step, v in values if step > last - window]
+    return float(np.mean(first)), float(np.mean(final))
+
+
+def trend_table(workdir: Path, seeds: Sequence[int], rows: Sequence[str]) -> str:
+    lines = ["| run | " + " | ".join(f"seed {s}" for s in seeds) + " |", "|---|" + "---:|" * len(seeds)]
+    for row in ("day", *rows):
+        cells = []
+        for seed in seeds:
+            trend = photometric_trend(workdir / f"seed{seed}" / row)
+            cells.append("-" if trend is None else f"{trend[0]:.3f} -> {trend[1]:.3f}")
+        lines.append(f"| {row} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def write_report(workdir: Path, config: Any, seeds: Sequence[int], results: dict[str, list[dict]]) -> Path:
@@ -147,6 +175,11 @@ def write_report(workdir: Path, config: Any, seeds: Sequence[int], results: dict
         table(summary, seeds),
         "",
         verdict(summary),
+        "",
+        "The photometric (view-synthesis) loss of each run, mean of its first and of its last 30 logged "
+        "steps: how far the networks learned geometry in this budget.",
+        "",
+        trend_table(workdir, seeds, list(results)),
         "",
         "## Published (the paper's table, RobotCar-Night; not reproduced here)",
         "",
