@@ -125,7 +125,8 @@ def uncertain_pixel_mask(illumination: jax.Array, p: float = 5.0, q: float = 5.0
     All of STEPS's comparisons are strict, so a value exactly at ``la`` or ``lb`` gets 0
     there (``zero_at_knots=True``, the default, matches this); ``zero_at_knots=False``
     gives it 1, which makes the mask continuous. The mask carries no gradient (STEPS
-    detaches it); it multiplies both the identity and the warped reprojection losses.
+    detaches it). STEPS's code multiplies the warped reprojection losses by it, and the
+    identity losses only under its static mask (off in its configs; ``loss.mask_identity``).
     """
     i = jnp.maximum(jax.lax.stop_gradient(illumination), floor)
     flat = i.reshape(i.shape[0], -1)

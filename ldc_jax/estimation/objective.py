@@ -151,7 +151,7 @@ def night_objective(model: EstimationNet, batch: Batch, cfg: Any, frame_ids: tup
 
     The enhancer runs on the target frame at every pyramid scale (its SCI loss) and on the
     source frames at full size (PoseNet's inputs); STEPS also enhances the source frames at
-    the smaller scales, whose outputs no loss uses. ``discriminator`` (eval-free: instance
+    the smaller scales, whose outputs no loss uses. ``discriminator`` (its instance
     norm has no state) scores ``[height, width, disp / mean]`` (``maps`` from
     ``gan.position_maps``) when RNW's prior is on.
     """
