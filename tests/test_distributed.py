@@ -139,7 +139,9 @@ def test_train_py_on_two_processes_matches_one_process(tmp_path):
     losses_one, rmse_one = _metrics(tmp_path / "one")
     assert len(losses_two) == len(losses_one) == 3
     np.testing.assert_allclose(losses_two, losses_one, rtol=1e-5)
-    np.testing.assert_allclose(rmse_two, rmse_one, rtol=1e-5)
+    # As in the pmap test below: the evaluation sees Adam's last update, whose steps on
+    # parameters with a gradient that is zero up to rounding depend on the summation order.
+    np.testing.assert_allclose(rmse_two, rmse_one, rtol=1e-3)
     assert (two / "model" / "ldc_jax.json").exists() and (two / "best" / "ldc_jax.json").exists()
 
 
