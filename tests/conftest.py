@@ -16,8 +16,15 @@ from pathlib import Path
 # fully optimised programs instead.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
+import dataclasses  # noqa: E402
+
 import jax  # noqa: E402
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from flax import nnx  # noqa: E402
+
+from ldc_jax.models import checkpoint  # noqa: E402
+from ldc_jax.models.ldcnet import LDCNet, LDCNetConfig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("LDC_SHARED", ROOT.parent / "shared"))
@@ -59,6 +66,20 @@ def require_fixtures(*parts: str) -> Path:
     if not path.exists():
         pytest.skip(f"fixture {path} is absent (tests need ../shared beside the repository)")
     return path
+
+
+def save_tiny_ldcnet(directory: Path) -> Path:
+    """A tiny random LDCNet (bc=2) saved as ``train.run.export_model`` saves one, its output
+    bias raised so that most of the depth is positive (predict's clamp at 0 hides little)
+    and its running statistics moved off 0/1 (evaluation mode must use them)."""
+    cfg = LDCNetConfig(bc=2)
+    model = LDCNet(cfg, rngs=nnx.Rngs(0))
+    model.out_conv.bias[...] = model.out_conv.bias[...] + 5.0
+    rng = np.random.default_rng(1)
+    stats = nnx.state(model, nnx.BatchStat)
+    nnx.update(model, jax.tree.map(lambda x: x + 0.2 * rng.random(x.shape, np.float32), stats))
+    checkpoint.save_model(directory, model, metadata={"model": "ldcnet", "model_config": dataclasses.asdict(cfg)})
+    return directory
 
 
 # The slowest files first (measured with --durations): under pytest-xdist's

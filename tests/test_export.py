@@ -4,7 +4,6 @@ its JSON describes it, and unusable requests are refused in one line with nothin
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import subprocess
@@ -15,13 +14,12 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-from flax import nnx
 
 from ldc_jax import export
 from ldc_jax.data.pipeline import to_model_inputs
 from ldc_jax.models import checkpoint, functional
-from ldc_jax.models.ldcnet import LDCNet, LDCNetConfig
 from ldc_jax.predict import predict_depth
+from tests.conftest import save_tiny_ldcnet
 
 H, W = 32, 64
 # Metres. With the weights as arguments the program is predict's, to the bit. Baked in, the
@@ -37,15 +35,7 @@ def ckpt(tmp_path_factory) -> Path:
     """A tiny LDCNet (bc=2) checkpoint, saved as ``train.run.export_model`` saves one. The
     output bias is raised so that most of the depth is positive (predict's clamp at 0 hides
     little) and the running statistics are moved off 0/1 (evaluation mode must use them)."""
-    cfg = LDCNetConfig(bc=2)
-    model = LDCNet(cfg, rngs=nnx.Rngs(0))
-    model.out_conv.bias[...] = model.out_conv.bias[...] + 5.0
-    rng = np.random.default_rng(1)
-    stats = nnx.state(model, nnx.BatchStat)
-    nnx.update(model, jax.tree.map(lambda x: x + 0.2 * rng.random(x.shape, np.float32), stats))
-    directory = tmp_path_factory.mktemp("ckpt") / "model"
-    checkpoint.save_model(directory, model, metadata={"model": "ldcnet", "model_config": dataclasses.asdict(cfg)})
-    return directory
+    return save_tiny_ldcnet(tmp_path_factory.mktemp("ckpt") / "model")
 
 
 def example(seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -5,19 +5,15 @@ input is one line naming the file, with nothing written. In process: ``predict.m
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
-from flax import nnx
 
 from ldc_jax.data import image_io
 from ldc_jax.evaluate.predict import sparse_from_velodyne
-from ldc_jax.models import checkpoint
-from ldc_jax.models.ldcnet import LDCNet, LDCNetConfig
 from ldc_jax.predict import main
+from tests.conftest import save_tiny_ldcnet
 
 H, W = 40, 70  # not multiples of 16: the model pads and crops back
 PROG = "python -m ldc_jax.predict"
@@ -100,15 +96,7 @@ def write_rgb(path: Path, seed: int, height: int = H, width: int = W) -> Path:
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory) -> Path:
     """A tiny random LDCNet (bc=2), its output raised so that the depth is mostly positive."""
-    cfg = LDCNetConfig(bc=2)
-    model = LDCNet(cfg, rngs=nnx.Rngs(0))
-    model.out_conv.bias[...] = model.out_conv.bias[...] + 5.0
-    rng = np.random.default_rng(1)
-    stats = nnx.state(model, nnx.BatchStat)
-    nnx.update(model, jax.tree.map(lambda x: x + 0.2 * rng.random(x.shape, np.float32), stats))
-    directory = tmp_path_factory.mktemp("ckpt") / "model"
-    checkpoint.save_model(directory, model, metadata={"model": "ldcnet", "model_config": dataclasses.asdict(cfg)})
-    return directory
+    return save_tiny_ldcnet(tmp_path_factory.mktemp("ckpt") / "model")
 
 
 @pytest.fixture(scope="module")

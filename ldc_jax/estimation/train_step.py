@@ -31,6 +31,7 @@ from flax import nnx, struct
 
 from ldc_jax.estimation import gan
 from ldc_jax.estimation.objective import frame_index, mono_objective, night_objective
+from ldc_jax.train.step import all_finite
 
 Batch = dict[str, jax.Array]
 
@@ -78,11 +79,6 @@ def make_optimizers(optim_cfg: Any, steps_per_epoch: int
     return tx, optax.adam(schedule), schedule
 
 
-def _all_finite(tree: Any) -> jax.Array:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]
-    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
-
-
 def make_train_step(
     graphdef: nnx.GraphDef,
     tx: optax.GradientTransformation,
@@ -120,7 +116,7 @@ def make_train_step(
 
         (loss, (terms, aux, new_stats)), grads = jax.value_and_grad(g_loss, has_aux=True)(
             state.params, state.batch_stats)
-        finite = jnp.isfinite(loss) & _all_finite(grads)
+        finite = jnp.isfinite(loss) & all_finite(grads)
         updates, new_opt = tx.update(grads, state.opt_state, state.params)
         new_params = optax.apply_updates(state.params, updates)
         metrics = {"loss": loss, **{k: v for k, v in terms.items() if k != "total"},
@@ -140,7 +136,7 @@ def make_train_step(
                 return gan.lsgan_loss(disc(real), True) + gan.lsgan_loss(disc(fake), False)
 
             d_value, d_grads = jax.value_and_grad(lambda p: loss_cfg.d_weight * d_loss(p))(state.disc_params)
-            finite = finite & jnp.isfinite(d_value) & _all_finite(d_grads)
+            finite = finite & jnp.isfinite(d_value) & all_finite(d_grads)
             d_updates, new_disc_opt = disc_tx.update(d_grads, state.disc_opt_state, state.disc_params)
             new_disc = optax.apply_updates(state.disc_params, d_updates)
             metrics["d_loss"] = d_value / loss_cfg.d_weight

@@ -55,7 +55,8 @@ def create_train_state(params: Any, batch_stats: Any, tx: optax.GradientTransfor
     )
 
 
-def _all_finite(tree: Any) -> jax.Array:
+def all_finite(tree: Any) -> jax.Array:
+    """True when every leaf of ``tree`` is finite everywhere (a scalar)."""
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
 
@@ -129,7 +130,7 @@ def make_train_step(
         if axis_name is not None:  # this device's shares -> the global loss and gradient
             grads, terms = jax.lax.psum((grads, terms), axis_name)
             loss = terms["total"]
-        finite = jnp.isfinite(loss) & _all_finite(grads)
+        finite = jnp.isfinite(loss) & all_finite(grads)
         updates, new_opt = tx.update(grads, state.opt_state, state.params)
         new_params = optax.apply_updates(state.params, updates)
         # lax.cond, not a per-leaf jnp.where: the select over ~300 leaves gated by one
