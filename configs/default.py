@@ -13,8 +13,10 @@ def get_config() -> ml_collections.ConfigDict:
     c.seed = 0
 
     c.data = ml_collections.ConfigDict()
-    c.data.name = "synthetic"  # synthetic | kitti | kitti_like | carla | robotcar | list | tfds
+    c.data.name = "synthetic"  # synthetic | kitti | kitti_raw | kitti_like | carla | robotcar | list | tfds
     c.data.root = ""
+    c.data.gt_root = ""  # kitti_raw: KITTI's annotated depth tree (empty: the sweeps are their own ground truth)
+    c.data.cache_dir = ""  # kitti_raw: the projected sweeps' cache (empty: ~/.cache/ldc_jax/kitti_raw; "off")
     c.data.seed = -1  # synthetic scenes' seed; -1: the run's seed
     c.data.tfds_config = ""  # tfds: the config name given to ldc_jax.data.tfds_builder (default: synthetic)
     c.data.train_size = 2000  # synthetic: samples in the train split

@@ -6,7 +6,8 @@ The code is in ``ldc_jax.evaluate.predict``, whose public functions are re-expor
 
 import sys
 
-from ldc_jax.evaluate.predict import main, make_predictor, predict_depth, sparse_from_velodyne
+from ldc_jax.data.lidar import sparse_from_velodyne
+from ldc_jax.evaluate.predict import main, make_predictor, predict_depth
 
 __all__ = ["main", "make_predictor", "predict_depth", "sparse_from_velodyne"]
 

@@ -81,6 +81,22 @@ def test_eval_batches_keep_every_sample_with_a_mask():
     assert all(b["rgb"].shape == (2, 8, 12, 3) for b in batches)
 
 
+class TwoSizeSource(ColumnSource):
+    """Samples 0-2 of 8 x 12, sample 3 on of 8 x 10 (as KITTI's dates differ)."""
+
+    def __getitem__(self, i):
+        ex = super().__getitem__(i)
+        return ex if i < 3 else {k: (v[:, :10] if isinstance(v, np.ndarray) else v) for k, v in ex.items()}
+
+
+def test_eval_batches_of_mixed_sizes_name_two_samples():
+    assert len(list(eval_batches(TwoSizeSource(n=5), batch_size=1))) == 5
+    batches = eval_batches(TwoSizeSource(n=5), batch_size=2)
+    next(batches)
+    with pytest.raises(ValueError, match=r"s2 is 12x8 but s3 is 10x8; .*eval.batch_size=1"):
+        next(batches)
+
+
 def test_worker_processes_give_the_same_batches():
     ds = train_dataset(ColumnSource(), batch_size=2, augment=TrainAugment(4, 6), seed=3, shard_index=0, shard_count=1)
     inline, workers = train_iterator(ds), train_iterator(ds, workers=2)

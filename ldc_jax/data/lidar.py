@@ -21,6 +21,8 @@ import numpy as np
 
 from ldc_jax.data.image_io import DataError
 
+KITTI_CAMERA = 2  # the left colour camera, whose images KITTI's depth completion uses
+
 
 def _points(points) -> np.ndarray:
     """(N, 3) float64 xyz of an (N, 3) or (N, >=4) array."""
@@ -168,6 +170,39 @@ def read_kitti_calib(calib_cam_to_cam: str | Path, calib_velo_to_cam: str | Path
     velo[:3, :3] = R
     velo[:3, 3] = t
     return K, offset @ rect @ velo
+
+
+def project_sweep(points: np.ndarray, K: np.ndarray, T_cam_lidar: np.ndarray, height: int, width: int, *,
+                  source: str | Path) -> np.ndarray:
+    """A sweep's points (N, 3|4), LiDAR frame, metres, z-buffered into the camera ``K``
+    (3 x 3) posed by ``T_cam_lidar`` (4 x 4): (H, W, 1) float32 metres, 0 = no point.
+
+    ``DataError`` naming ``source`` when no point lands in the ``width`` x ``height`` image.
+    """
+    depth = project_points(points, K, T_cam_lidar, height, width)
+    if not np.any(depth > 0):
+        raise DataError(f"{source}: none of its {len(points)} points projects into the {width}x{height} image "
+                        f"(do the sweep, the calibration and the image belong together?)")
+    return depth[..., None]
+
+
+def sparse_from_velodyne(velodyne: str | Path, calib_cam_to_cam: str | Path, calib_velo_to_cam: str | Path,
+                         height: int, width: int, *, cam: int = KITTI_CAMERA) -> np.ndarray:
+    """A KITTI Velodyne sweep as the sparse depth of rectified camera ``cam`` (default 2):
+    (H, W, 1) float32 metres.
+
+    ``velodyne`` is a ``.bin`` of float32 (x, y, z, reflectance) per point, metres in
+    the Velodyne frame; the calibration files are KITTI raw's ``calib_cam_to_cam.txt``
+    (``P_rect_0<cam>``, ``R_rect_00``) and ``calib_velo_to_cam.txt`` (``R``, ``T``). A point
+    ``x`` goes to pixel ``P_rect_0<cam> @ R_rect_00 @ [R | T] @ x`` (column ``floor(u + 0.5)``,
+    row ``floor(v + 0.5)``) with the rectified camera's z as its depth; the nearest point
+    of a pixel wins; points behind the camera or outside the ``width`` x ``height``
+    image are dropped; 0 = no point. ``DataError`` naming the file for a missing or
+    truncated sweep, a calibration file without one of its entries, or a sweep of
+    which no point lands in the image.
+    """
+    K, T_cam_lidar = read_kitti_calib(calib_cam_to_cam, calib_velo_to_cam, cam=cam)
+    return project_sweep(read_kitti_velodyne(velodyne), K, T_cam_lidar, height, width, source=velodyne)
 
 
 def accumulate_scans(scans: Sequence, T_world_cam_ref, K, T_cam_lidar, height: int, width: int, *,

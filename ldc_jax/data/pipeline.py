@@ -152,9 +152,17 @@ def padded_indices(n: int, batch_size: int) -> Iterator[tuple[list[int], int]]:
 
 def eval_batches(source: Source, *, batch_size: int) -> Iterator[dict[str, np.ndarray]]:
     """Every sample once, in order; the last batch padded by repeating its last sample,
-    with ``mask`` 0 for the padding so that shapes never change. Adds ``names``."""
+    with ``mask`` 0 for the padding so that shapes never change. Adds ``names``.
+
+    A batch's images must share one size (``ValueError`` naming two that differ: KITTI's
+    dates, for one, have images of five sizes; evaluate those with ``batch_size=1``)."""
     for idx, real in padded_indices(len(source), batch_size):
         examples = [source[i] for i in idx]
+        sizes = {e["rgb"].shape[:2]: e.get("name", i) for e, i in zip(examples, idx)}
+        if len(sizes) > 1:
+            (a, na), (b, nb) = list(sizes.items())[:2]
+            raise ValueError(f"evaluation batch of {batch_size}: {na} is {a[1]}x{a[0]} but {nb} is {b[1]}x{b[0]}; "
+                             f"images of several sizes need eval.batch_size=1")
         batch = {k: np.stack([to_model_inputs(e)[k] for e in examples]) for k in ("rgb", "gray", "sparse", "gt")}
         batch["mask"] = np.array([1.0] * real + [0.0] * (batch_size - real), np.float32)
         batch["names"] = [str(e.get("name", i)) for e, i in zip(examples, idx)][:real]

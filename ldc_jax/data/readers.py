@@ -30,6 +30,13 @@ official KITTI depth-completion download:
 - ``split`` "test": val_selection_cropped when it is there, else "val".
   (test_depth_completion_anonymous has no ground truth and is not read.)
 
+``KittiRaw(root, split, gt_root=...)`` (``"kitti_raw"``, scale 256 for the
+ground truth): KITTI raw drives (``<root>/<date>/<drive>/<cam>/data/*.png`` with
+``velodyne_points/data/*.bin`` and the date's calibration files), each sweep
+projected into its camera on first use and cached; the ground truth is the
+annotated depth-completion tree under ``gt_root``, or the sweep itself
+(``ldc_jax.data.kitti_raw``'s module doc).
+
 ``KittiLikeFolder(root, split)`` (``"kitti_like"``, scale 256), what
 ``python -m ldc_jax.data.synthetic`` writes:
 ``<root>/<split>/image/<name>.png`` with ``<root>/<split>/velodyne_raw/<name>.png``
@@ -91,54 +98,24 @@ depth is outside ``median_depth_range`` metres (default 0.5 .. 500: a wrong
 from __future__ import annotations
 
 import os
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
-import cv2
-import numpy as np
-
-from ldc_jax.data.image_io import (
-    KITTI_DEPTH_SCALE,
-    DataError,
-    check_example,
-    gray_of,
-    read_depth,
-    read_list_lines,
-    read_rgb,
+from ldc_jax.data.image_io import KITTI_DEPTH_SCALE, DataError, read_list_lines
+from ldc_jax.data.kitti_raw import KittiRaw
+from ldc_jax.data.paired import (
+    DEFAULT_DENSITY_RANGE,
+    DEFAULT_MEDIAN_DEPTH_RANGE,
+    DataWarning,
+    PairedDepthDataset,
+    listing,
 )
 
-DEFAULT_DENSITY_RANGE = (0.005, 0.30)
-DEFAULT_MEDIAN_DEPTH_RANGE = (0.5, 500.0)
-MAX_LISTED = 20
+__all__ = ["DEFAULT_DENSITY_RANGE", "DEFAULT_MEDIAN_DEPTH_RANGE", "READERS", "CarlaNightDC", "DataWarning",
+           "KittiDepthCompletion", "KittiLikeFolder", "KittiRaw", "ListDataset", "PairedDepthDataset",
+           "RobotCarNightDC", "open_dataset"]
+
 _IMAGE_EXTS = (".png", ".jpg", ".jpeg")
-
-
-class DataWarning(UserWarning):
-    """A sample that can be read but looks unlike the training data."""
-
-
-def _listing(paths: Sequence[str], limit: int = MAX_LISTED) -> str:
-    shown = "\n  ".join(str(p) for p in paths[:limit])
-    more = f"\n  ... and {len(paths) - limit} more" if len(paths) > limit else ""
-    return f"\n  {shown}{more}"
-
-
-def _check_scale(depth_scale: float) -> float:
-    s = float(depth_scale)
-    if not np.isfinite(s) or s <= 0:
-        raise ValueError(f"depth_scale must be a positive number, got {depth_scale!r}")
-    return s
-
-
-def _check_range(value, what: str):
-    if value is None:
-        return None
-    lo, hi = (float(v) for v in value)
-    if not lo <= hi:
-        raise ValueError(f"{what} must be (low, high) with low <= high, got {value!r}")
-    return (lo, hi)
 
 
 def _read_lines(list_file: Path) -> list[tuple[int, str]]:
@@ -158,121 +135,13 @@ def _find_list(root: Path, split: str, names: Sequence[str], list_file) -> Path:
         if c.is_file():
             return c
     raise DataError(f"{root}: no list file for split {split!r}; looked for"
-                    + _listing([str(c) for c in candidates])
+                    + listing([str(c) for c in candidates])
                     + "\n  (pass list_file=..., or put the released list there)")
 
 
 def _resolve(root: Path, p: str) -> str:
     q = Path(p)
     return str(q if q.is_absolute() else root / q)
-
-
-class PairedDepthDataset:
-    """Samples as (name, rgb, sparse, gt) paths: the reading and the checks of every reader."""
-
-    def __init__(self, samples: Sequence[tuple[str, str, str, str]], *, depth_scale: float,
-                 description: str, density_range=DEFAULT_DENSITY_RANGE,
-                 median_depth_range=DEFAULT_MEDIAN_DEPTH_RANGE, max_warnings: int = 5,
-                 allow_8bit_depth: bool = False):
-        self.description = str(description)
-        self.depth_scale = _check_scale(depth_scale)
-        self.density_range = _check_range(density_range, "density_range")
-        self.median_depth_range = _check_range(median_depth_range, "median_depth_range")
-        self.max_warnings = int(max_warnings)
-        self.allow_8bit_depth = bool(allow_8bit_depth)
-        if not samples:
-            raise DataError(f"{self.description}: no samples found")
-        self.names = [str(s[0]) for s in samples]
-        self.rgb_paths = [str(s[1]) for s in samples]
-        self.sparse_paths = [str(s[2]) for s in samples]
-        self.gt_paths = [str(s[3]) for s in samples]
-        self._warnings_given = 0
-        self._check_files()
-
-    def _check_files(self) -> None:
-        missing = []
-        seen = set()
-        for paths in zip(self.rgb_paths, self.sparse_paths, self.gt_paths, strict=True):
-            for p in paths:
-                if p not in seen and not os.path.isfile(p):
-                    missing.append(p)
-                    seen.add(p)
-        if missing:
-            raise DataError(f"{self.description}: {len(missing)} file(s) missing "
-                            f"({len(self.names)} samples):" + _listing(missing))
-
-    def __len__(self) -> int:
-        return len(self.names)
-
-    def _index(self, index) -> int:
-        i = int(index)
-        n = len(self.names)
-        if i < 0:
-            i += n
-        if not 0 <= i < n:
-            raise IndexError(f"index {index} out of range for {n} samples of {self.description}")
-        return i
-
-    def _read_depth(self, path: str) -> np.ndarray:
-        if not self.allow_8bit_depth:
-            return read_depth(path, scale=self.depth_scale)
-        if not os.path.isfile(path):
-            raise DataError(f"{path}: depth file does not exist")
-        raw = cv2.imread(path, cv2.IMREAD_UNCHANGED)
-        if raw is None:
-            raise DataError(f"{path}: not a readable PNG (corrupt or truncated)")
-        if raw.dtype not in (np.uint8, np.uint16):
-            raise DataError(f"{path}: depth must be an 8- or 16-bit PNG, got {raw.dtype}")
-        if raw.ndim != 2:
-            raise DataError(f"{path}: depth must have one channel, got shape {raw.shape}")
-        return (raw.astype(np.float32) / np.float32(self.depth_scale))[..., None]
-
-    def _warn(self, message: str) -> None:
-        n = self._warnings_given
-        if self.max_warnings <= 0 or n > self.max_warnings:
-            return
-        self._warnings_given = n + 1
-        if n == self.max_warnings:
-            message = (f"{self.description}: more than {self.max_warnings} data warnings; "
-                       f"further ones are not shown")
-        warnings.warn(message, DataWarning, stacklevel=4)
-
-    def _check_sparse(self, sparse: np.ndarray, path: str) -> None:
-        valid = sparse > 0
-        if self.density_range is not None:
-            lo, hi = self.density_range
-            density = float(valid.mean()) if valid.size else 0.0
-            if not lo <= density <= hi:
-                self._warn(f"{path}: the sparse depth has {density:.2%} valid pixels, outside the "
-                           f"{lo:.1%}..{hi:.1%} of the training data (a ground-truth or dense map "
-                           f"given as the input, a wrong folder, or a resized LiDAR map?)")
-        if self.median_depth_range is not None and valid.any():
-            lo, hi = self.median_depth_range
-            med = float(np.median(sparse[valid]))
-            if not lo <= med <= hi:
-                self._warn(f"{path}: the median sparse depth is {med:.4g} m, outside "
-                           f"{lo:g}..{hi:g} m: is depth_scale={self.depth_scale:g} right for "
-                           f"this dataset?")
-
-    def __getitem__(self, index) -> dict[str, Any]:
-        i = self._index(index)
-        rgb_path, sparse_path, gt_path = self.rgb_paths[i], self.sparse_paths[i], self.gt_paths[i]
-        rgb = read_rgb(rgb_path)
-        sparse = self._read_depth(sparse_path)
-        gt = self._read_depth(gt_path)
-        h, w = rgb.shape[:2]
-        for what, path, d in (("sparse depth", sparse_path, sparse), ("ground truth", gt_path, gt)):
-            if d.shape[:2] != (h, w):
-                raise DataError(f"{path}: the {what} is {d.shape[1]}x{d.shape[0]} but its image "
-                                f"{rgb_path} is {w}x{h}")
-        self._check_sparse(sparse, sparse_path)
-        example = {"rgb": rgb, "gray": gray_of(rgb), "sparse": sparse, "gt": gt,
-                   "name": self.names[i]}
-        return check_example(example, f"{rgb_path} (sparse {sparse_path}, gt {gt_path})")
-
-    def __repr__(self) -> str:
-        return (f"{type(self).__name__}({self.description}, {len(self)} samples, "
-                f"depth_scale={self.depth_scale:g})")
 
 
 # --------------------------------------------------------------------------- KITTI
@@ -322,7 +191,7 @@ class KittiDepthCompletion(PairedDepthDataset):
         bad = [str(p) for p in images if "_image_" not in p.name]
         if bad:
             raise DataError(f"{image_dir}: {len(bad)} image name(s) without the '_image_' token of "
-                            f"KITTI's naming (<drive>_image_<frame>_<cam>.png):" + _listing(bad))
+                            f"KITTI's naming (<drive>_image_<frame>_<cam>.png):" + listing(bad))
         samples = []
         for p in images:
             sparse = vsc / "velodyne_raw" / p.name.replace("_image_", "_velodyne_raw_", 1)
@@ -421,7 +290,7 @@ class CarlaNightDC(PairedDepthDataset):
             samples.append((Path(tail).name, rgb, sparse, gt))
         if bad:
             raise DataError(f"{lf}: {len(bad)} line(s) are not rgb paths ending in _rgb.png "
-                            f"under an rgb/ folder:" + _listing(bad))
+                            f"under an rgb/ folder:" + listing(bad))
         super().__init__(samples, depth_scale=depth_scale,
                          description=f"CARLA-Night-DC {split} ({lf})", **checks)
 
@@ -477,7 +346,7 @@ class ListDataset(PairedDepthDataset):
             triples.append(parts)
         if bad:
             raise DataError(f"{lf}: {len(bad)} line(s) are not 'rgb sparse gt' triples:"
-                            + _listing(bad))
+                            + listing(bad))
         stems = [Path(t[0]).stem for t in triples]
         if len(set(stems)) < len(stems):  # repeated stems: name by the path instead
             stems = [str(Path(t[0]).with_suffix("")).replace("\\", "/").strip("/").replace("/", "_")
@@ -492,6 +361,7 @@ class ListDataset(PairedDepthDataset):
 READERS = {
     "kitti": KittiDepthCompletion,
     "kitti_like": KittiLikeFolder,
+    "kitti_raw": KittiRaw,
     "carla": CarlaNightDC,
     "robotcar": RobotCarNightDC,
     "list": ListDataset,
@@ -502,13 +372,13 @@ def open_dataset(name: str, root: str | Path, split: str, *, depth_scale: float 
                  **options) -> PairedDepthDataset:
     """The reader ``name`` of ``split`` under ``root``.
 
-    ``name``: 'kitti' | 'kitti_like' | 'carla' | 'robotcar' | 'list'.
+    ``name``: 'kitti' | 'kitti_like' | 'kitti_raw' | 'carla' | 'robotcar' | 'list'.
 
     ``depth_scale`` (stored value / scale = metres) is passed on as given;
     ``None`` or 0 takes the reader's own default (256 for KITTI, KITTI-like,
     RobotCar and lists; 1 for CARLA, as released). For 'list' the list is
     ``<root>/<split>.txt`` with paths relative to ``root``. ``options`` go to
-    the reader (e.g. ``rgb_root``, ``list_file``, ``density_range``).
+    the reader (e.g. ``rgb_root``, ``list_file``, ``gt_root``, ``cache_dir``, ``density_range``).
     """
     if name not in READERS:
         raise ValueError(f"unknown dataset {name!r}; known: {', '.join(sorted(READERS))} "

@@ -27,4 +27,8 @@ def make_source(data_cfg: Any, split: str, *, seed: int = 0) -> Source:
         from ldc_jax.data.tfds_builder import open_tfds  # noqa: PLC0415
 
         return open_tfds(data_cfg.root, split, config_name=data_cfg.tfds_config or "synthetic")
-    return readers.open_dataset(name, data_cfg.root, split, depth_scale=data_cfg.depth_scale)
+    options = {}
+    if name == "kitti_raw":
+        options = {"gt_root": data_cfg.get("gt_root", "") or None,
+                   "cache_dir": data_cfg.get("cache_dir", "") or None}
+    return readers.open_dataset(name, data_cfg.root, split, depth_scale=data_cfg.depth_scale, **options)

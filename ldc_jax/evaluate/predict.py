@@ -54,40 +54,6 @@ from ldc_jax.evaluate import loop as eval_loop
 from ldc_jax.evaluate import panels
 from ldc_jax.models import checkpoint, functional
 
-KITTI_CAMERA = 2  # the left colour camera, whose images KITTI's depth completion uses
-
-
-def project_sweep(points: np.ndarray, K: np.ndarray, T_cam_lidar: np.ndarray, height: int, width: int, *,
-                  source: str | Path) -> np.ndarray:
-    """A sweep's points (N, 3|4), LiDAR frame, metres, z-buffered into the camera ``K``
-    (3 x 3) posed by ``T_cam_lidar`` (4 x 4): (H, W, 1) float32 metres, 0 = no point.
-
-    ``DataError`` naming ``source`` when no point lands in the ``width`` x ``height`` image.
-    """
-    depth = lidar.project_points(points, K, T_cam_lidar, height, width)
-    if not np.any(depth > 0):
-        raise DataError(f"{source}: none of its {len(points)} points projects into the {width}x{height} image "
-                        f"(do the sweep, the calibration and the image belong together?)")
-    return depth[..., None]
-
-
-def sparse_from_velodyne(velodyne: str | Path, calib_cam_to_cam: str | Path, calib_velo_to_cam: str | Path,
-                         height: int, width: int) -> np.ndarray:
-    """A KITTI Velodyne sweep as the sparse depth of rectified camera 2: (H, W, 1) float32 metres.
-
-    ``velodyne`` is a ``.bin`` of float32 (x, y, z, reflectance) per point, metres in
-    the Velodyne frame; the calibration files are KITTI raw's ``calib_cam_to_cam.txt``
-    (``P_rect_02``, ``R_rect_00``) and ``calib_velo_to_cam.txt`` (``R``, ``T``). A point
-    ``x`` goes to pixel ``P_rect_02 @ R_rect_00 @ [R | T] @ x`` (column ``floor(u + 0.5)``,
-    row ``floor(v + 0.5)``) with the rectified camera's z as its depth; the nearest point
-    of a pixel wins; points behind the camera or outside the ``width`` x ``height``
-    image are dropped; 0 = no point. ``DataError`` naming the file for a missing or
-    truncated sweep, a calibration file without one of its entries, or a sweep of
-    which no point lands in the image.
-    """
-    K, T_cam_lidar = lidar.read_kitti_calib(calib_cam_to_cam, calib_velo_to_cam, cam=KITTI_CAMERA)
-    return project_sweep(lidar.read_kitti_velodyne(velodyne), K, T_cam_lidar, height, width, source=velodyne)
-
 
 def make_predictor(checkpoint_dir: str | Path, *,
                    flip_tta: bool = False) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
@@ -223,7 +189,7 @@ def _predict_one(a: types.SimpleNamespace) -> int:
         rgb = image_io.read_rgb(a.image)
         h, w = rgb.shape[:2]
         if a.velodyne is not None:
-            sparse = sparse_from_velodyne(a.velodyne, a.calib_cam_to_cam, a.calib_velo_to_cam, h, w)
+            sparse = lidar.sparse_from_velodyne(a.velodyne, a.calib_cam_to_cam, a.calib_velo_to_cam, h, w)
         else:
             sparse = image_io.read_depth(a.sparse, scale=a.sparse_scale)
             if sparse.shape[:2] != (h, w):
@@ -318,7 +284,7 @@ def _predict_folder(a: types.SimpleNamespace) -> int:
         frames = _frames(a)
         calib = None
         if a.velodyne is not None:
-            calib = lidar.read_kitti_calib(a.calib_cam_to_cam, a.calib_velo_to_cam, cam=KITTI_CAMERA)
+            calib = lidar.read_kitti_calib(a.calib_cam_to_cam, a.calib_velo_to_cam, cam=lidar.KITTI_CAMERA)
         checkpoint.read_metadata(a.checkpoint)  # before compiling anything
     except (DataError, FileNotFoundError) as e:
         return print_error(PROG, e, 2)
@@ -329,7 +295,7 @@ def _predict_folder(a: types.SimpleNamespace) -> int:
         rgb = image_io.read_rgb(frame.image)
         h, w = rgb.shape[:2]
         if calib is not None:
-            sparse = project_sweep(lidar.read_kitti_velodyne(frame.depth), *calib, h, w, source=frame.depth)
+            sparse = lidar.project_sweep(lidar.read_kitti_velodyne(frame.depth), *calib, h, w, source=frame.depth)
         else:
             sparse = image_io.read_depth(frame.depth, scale=a.sparse_scale)
             if sparse.shape[:2] != (h, w):

@@ -43,7 +43,7 @@ def evaluate_checkpoint(config: Any, checkpoint_dir: str | Path, out_dir: str | 
                         metrics_jsonl: Path | None = None) -> dict[str, dict]:
     """Metrics of the model under ``checkpoint_dir`` (and of IP-Basic) on ``config``'s test split."""
     out_dir = Path(out_dir)
-    model = checkpoint.load_model(checkpoint_dir)
+    model = checkpoint.load_model(checkpoint_dir, size_policy="pad")  # any image size, as predict
     mesh = sharding.make_mesh(config.train.num_devices or None)
     graphdef, params, batch_stats = functional.split_model(model, train=False)
     params, batch_stats = sharding.replicate(mesh, (params, batch_stats))

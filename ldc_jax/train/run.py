@@ -68,7 +68,9 @@ def build(config: Any, *, mesh: jax.sharding.Mesh | None = None) -> Run:
     total = config.train.num_steps or config.train.epochs * steps_per_epoch
     tx, schedule = optim.make_optimizer(config.optim, steps_per_epoch)
     abstract = functional.abstract_model(mcfg)
-    graphdef_eval, _, _ = functional.split_model(abstract, train=False)
+    # Evaluation edge-pads any image size to the model's multiple and crops back, as predict does.
+    graphdef_eval, _, _ = functional.split_model(
+        functional.abstract_model(dataclasses.replace(mcfg, size_policy="pad")), train=False)
 
     def make_step(axis_name: str | None):
         graphdef_train, _, _ = functional.split_model(abstract, train=True, axis_name=axis_name)
