@@ -152,6 +152,24 @@ def test_kitti_submission_names_each_prediction_as_its_image(ckpt, tmp_path, cap
     assert "written 2, skipped 1 of 3 frames" in captured.out, captured.out
 
 
+def test_val_selection_cropped_names_pair_image_and_velodyne_raw(ckpt, tmp_path, capsys):
+    images, sparse_dir, out = tmp_path / "image", tmp_path / "velodyne_raw", tmp_path / "pred"
+    images.mkdir()
+    sparse_dir.mkdir()
+    stems = [f"2011_09_26_drive_0002_sync_image_000000000{f}_image_0{c}" for f, c in ((5, 2), (6, 3))]
+    for i, stem in enumerate(stems):
+        write_rgb(images / f"{stem}.png", i)
+        sparse = np.zeros((H, W))
+        for u, v, d in random_pixels(i, 60):
+            sparse[v, u] = d
+        image_io.write_depth(sparse_dir / f"{stem.replace('_image_', '_velodyne_raw_', 1)}.png", sparse)
+    assert main(["--checkpoint", str(ckpt), "--images", str(images), "--sparse", str(sparse_dir),
+                 "--output", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert _warnings(captured.err) == [] and "written 2, skipped 0 of 2 frames" in captured.out, captured
+    assert sorted(p.stem for p in out.iterdir()) == stems
+
+
 def test_no_frame_written_is_exit_2(ckpt, tmp_path, capsys):
     images, sparse_dir = tmp_path / "image", tmp_path / "sparse"
     images.mkdir()

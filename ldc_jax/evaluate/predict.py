@@ -9,7 +9,8 @@ One frame, with a sparse depth PNG or a KITTI Velodyne sweep and its calibration
         --output dense.png [--save-sparse sparse.png]
 
 A folder of frames (paired by file stem: ``IMAGES/x.png`` with ``SPARSE/x.png`` or
-``VELODYNE/x.bin``), in batches of ``--batch-size`` frames of one size::
+``VELODYNE/x.bin``; KITTI val_selection_cropped's ``<drive>_image_<frame>_<cam>.png`` also finds
+its ``<drive>_velodyne_raw_<frame>_<cam>.png``), in batches of ``--batch-size`` frames of one size::
 
     python -m ldc_jax.predict --checkpoint DIR --images IMAGES (--sparse SPARSE | --velodyne VELODYNE
         --calib-cam-to-cam F --calib-velo-to-cam F) --output OUT [--color COLOR_DIR] [--save-sparse DIR]
@@ -232,6 +233,17 @@ def _folder(path: str, flag: str) -> Path:
     return p
 
 
+def _sparse_png(folder: Path, stem: str) -> Path:
+    """``folder/<stem>.png``, or KITTI val_selection_cropped's name for the image's sparse
+    input (``<drive>_image_<frame>_<cam>`` -> ``<drive>_velodyne_raw_<frame>_<cam>``) where only that exists."""
+    same = folder / f"{stem}.png"
+    if not same.exists() and "_image_" in stem:
+        kitti = folder / f"{stem.replace('_image_', '_velodyne_raw_', 1)}.png"
+        if kitti.exists():
+            return kitti
+    return same
+
+
 def _frames(a: types.SimpleNamespace) -> list[Frame]:
     """The frames of ``--images``, paired by stem; ``DataError`` for an unusable layout."""
     images = image_io.list_images(a.images)
@@ -265,7 +277,7 @@ def _frames(a: types.SimpleNamespace) -> list[Frame]:
         name = image.name if a.kitti_submission else f"{image.stem}.png"
         frames.append(Frame(
             image=image,
-            depth=depth_dir / f"{image.stem}{'.bin' if velodyne else '.png'}",
+            depth=depth_dir / f"{image.stem}.bin" if velodyne else _sparse_png(depth_dir, image.stem),
             output=out_dir / name,
             save_sparse=Path(a.save_sparse) / f"{image.stem}.png" if a.save_sparse else None,
             color=Path(a.color) / f"{image.stem}.png" if a.color else None,
