@@ -103,7 +103,7 @@ def measure_size(ckpt: Path, height: int, width: int, runs: int, workdir: Path) 
     for k, f in calls.items():
         outputs[k] = np.asarray(f())
     ref = np.maximum(outputs["jit"], 0.0)
-    row = {"height": height, "width": width, "batch": 1}
+    row = {"height": height, "width": width, "batch": 1, "max_depth_m": float(ref.max())}
     for k, t in timings.items():
         row[k] = {**t, "images_per_s": 1e3 / t["median_ms"], **files.get(k, {})}
         if k != "jit":

@@ -17,7 +17,9 @@ from ldc_jax.data import image_io, kitti_raw, lidar
 from ldc_jax.data.image_io import DataError
 from ldc_jax.data.readers import DataWarning, KittiRaw, open_dataset
 from ldc_jax.data.sources import make_source
+from ldc_jax.predict import main as predict_main
 from ldc_jax.train.run import train_and_evaluate
+from tests.conftest import save_tiny_ldcnet
 from tests.kitti_calibration import POINTS, H, W, random_pixels, write_calibration, write_rgb, write_sweep
 
 DATE = "2011_09_26"
@@ -87,6 +89,21 @@ def test_each_sweep_lands_at_its_pixels_as_predict_projects_it(raw, tmp_path):
         assert ex["rgb"].shape == (H, W, 3)
     # Picklable, as grain's worker processes need, and the copy reads the same.
     np.testing.assert_array_equal(pickle.loads(pickle.dumps(ds))[2]["sparse"], ds[2]["sparse"])
+
+
+def test_predict_from_the_raw_files_saves_the_readers_map(raw, tmp_path, capsys):
+    date, frame = raw / DATE, raw / DATE / DRIVES[0]
+    assert predict_main(["--checkpoint", str(save_tiny_ldcnet(tmp_path / "model")),
+                         "--image", str(frame / "image_02" / "data" / f"{FRAMES[1]}.png"),
+                         "--velodyne", str(frame / "velodyne_points" / "data" / f"{FRAMES[1]}.bin"),
+                         "--calib-cam-to-cam", str(date / "calib_cam_to_cam.txt"),
+                         "--calib-velo-to-cam", str(date / "calib_velo_to_cam.txt"),
+                         "--output", str(tmp_path / "dense.png"), "--save-sparse", str(tmp_path / "sparse.png")]) == 0
+    assert capsys.readouterr().err == ""
+    sparse = KittiRaw(raw, "train", drives=[DRIVES[0]], cache_dir="off")[1]["sparse"]
+    saved = image_io.read_depth(tmp_path / "sparse.png")  # 16-bit: metres rounded to 1/256
+    np.testing.assert_array_equal(saved, np.round(sparse * 256.0) / 256.0)
+    assert (saved > 0).sum() == len(_frame_pixels(0, 1))
 
 
 def test_annotated_ground_truth_pairs_by_drive_and_frame(raw, tmp_path):
