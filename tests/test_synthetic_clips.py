@@ -18,6 +18,7 @@ from ldc_jax.data.synthetic.clip_dataset import (
     write_clips,
 )
 from ldc_jax.data.synthetic.clips import relative_pose, render_clip
+from ldc_jax.data.synthetic.pitch import PitchWarp
 
 CFG = SyntheticNightConfig(height=96, width=176)
 MOVING = [CAR, GLASS, TYRE]
@@ -62,19 +63,55 @@ def test_reprojection_with_true_depth_and_pose(clip_index):
         assert np.mean(photo[visible]) < 0.025
 
 
-def test_trajectory_forward_smooth_without_pitch():
+def test_trajectory_forward_smooth_with_small_pitch_and_no_roll():
+    pitches = []
     for c in range(12):
         clip = render_clip(c, seed=2, split="test", frames=4, config=SyntheticNightConfig(
             height=16, width=24))
         steps = np.linalg.norm(np.diff(clip.poses[:, :3, 3], axis=0), axis=1)
         assert np.all((steps > 0.3 - 1e-3) & (steps < 1.5 + 0.05)), steps
         R = clip.poses[:, :3, :3]
-        np.testing.assert_allclose(R[:, 1], [[0, 1, 0]] * 4, atol=1e-12)  # no pitch, no roll
+        np.testing.assert_allclose(R[:, 1, 0], 0.0, atol=1e-12)  # the camera's x axis stays level: no roll
         yaw = np.degrees(np.arctan2(R[:, 0, 2], R[:, 2, 2]))
         assert np.all(np.abs(yaw) < 2 + 3 * 0.4 + 1e-6)
         assert np.all(np.abs(np.diff(yaw)) <= 0.4 + 1e-6)
+        pitch = np.degrees(np.arcsin(-R[:, 1, 2]))  # positive: the forward axis lifted (y points down)
+        assert np.all(np.abs(pitch) <= 1.0 + 1e-9)
+        assert np.all(np.abs(np.diff(pitch)) <= 0.5 * 2 * np.pi / 8 + 1e-9)
+        pitches.append(pitch)
         assert np.abs(clip.poses[:, 1, 3]).max() < 0.04  # the bounce: centimetres
         np.testing.assert_allclose(clip.poses[:, 3], [[0, 0, 0, 1]] * 4)
+    pitches = np.concatenate(pitches)
+    assert np.abs(pitches).max() > 0.4 and np.abs(np.diff(pitches)).max() > 0.05  # pitched, and it changes
+
+
+def test_a_pitched_frame_sees_the_road_plane_where_its_pose_says():
+    cfg = SyntheticNightConfig(height=48, width=88, empty=True)  # the bare road: depth is analytic
+    clip = render_clip(0, seed=2, split="test", frames=3, config=cfg)
+    K = clip.K
+    v, u = np.mgrid[0:cfg.height, 0:cfg.width].astype(np.float64)
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    for t in range(3):
+        down = rays @ clip.poses[t, :3, :3].T  # world directions of the pixels' rays
+        with np.errstate(divide="ignore"):
+            z = (cfg.camera_height - clip.poses[t, 1, 3]) / down[..., 1]  # ray parameter = camera depth
+        road = (z > 0) & (z < 0.9 * cfg.max_range)
+        assert road.mean() > 0.3
+        np.testing.assert_allclose(clip.depth[t][road], z[road], rtol=2e-5)
+        assert np.all(clip.material[t][z < 0] == SKY)
+
+
+def test_a_level_warp_is_a_crop():
+    cfg = SyntheticNightConfig(height=24, width=40)
+    warp = PitchWarp(cfg, 0.0)
+    rng = np.random.default_rng(0)
+    x = rng.random((3, warp.canvas.height, warp.canvas.width), dtype=np.float32)
+    top, left = round(warp.canvas.cy - cfg.principal_point[1]), round(warp.canvas.cx - cfg.principal_point[0])
+    crop = (slice(top, top + cfg.height), slice(left, left + cfg.width))
+    np.testing.assert_array_equal(warp.linear(x), x[(slice(None), *crop)])
+    np.testing.assert_array_equal(warp.nearest(x[0]), x[0][crop])
+    ids = np.ones(x.shape[1:], np.int32)
+    np.testing.assert_allclose(warp.depth(x[0] + 1, ids, ids), x[0][crop] + 1, rtol=1e-6)
 
 
 def test_some_clips_have_moving_cars_that_break_the_static_warp():

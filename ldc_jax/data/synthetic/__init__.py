@@ -86,7 +86,7 @@ writes the KITTI depth-completion layout (see ``main``).
 
 Clips for self-supervised depth estimation (``clips``): consecutive views of one
 street along a smooth ego trajectory (forward 0.3-1.5 m a frame, a slow turn, a bounce
-of a few centimetres; no pitch, which the separable ray bundle cannot take), with
+of a few centimetres, a pitch of up to 1 degree, rendered level and resampled), with
 moving cars in about half the clips, each view rendered by night and by day with
 exact depth, the intrinsics and the camera-to-world pose of every frame.
 ``render_clip(clip, seed, split, frames)`` renders one; ``SyntheticClipSource`` serves

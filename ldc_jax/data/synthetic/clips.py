@@ -3,9 +3,11 @@ smooth ego trajectory, each rendered by night and by day, with exact depth, the
 intrinsics and every frame's pose.
 
 The trajectory (``Trajectory``) moves the camera forward 0.3-1.5 m a frame, turning
-slowly (a yaw of up to 2 degrees, changing by up to 0.4 degrees a frame) and bouncing
-vertically by up to 2 cm. It has no pitch or roll: the ray caster needs a separable ray
-bundle (``raycast._Rays``), which a turn about the vertical keeps and a pitch does not.
+slowly (a yaw of up to 2 degrees, changing by up to 0.4 degrees a frame), bouncing
+vertically by up to 2 cm and pitching by up to 1 degree (a tilt of up to 0.5 degrees and
+an oscillation of up to 0.5 degrees over 8-20 frames), with no roll. The ray caster needs
+a separable ray bundle, which a pitch breaks, so a pitched frame is rendered level on a
+larger canvas and resampled through the rotation (``pitch.PitchWarp``).
 Cars move along their lanes in about half the clips (traffic); cars in the ego
 car's corridor always keep up with it, so the camera never drives into one.
 
@@ -17,9 +19,10 @@ that the brightness of a surface stays the same along the clip (auto-exposure wo
 scale every frame differently).
 
 Deterministic per (seed, split, clip, frame): the layout, the trajectory and the
-traffic come from ``np.random.default_rng([seed, split_id, clip, 7])``, frame f's sensor
-noise from ``[seed, split_id, clip, 7, 1 + f]``; the 4-element seeds never meet the
-3-element ones of the depth-completion samples. A clip rendered with more frames starts
+traffic come from ``np.random.default_rng([seed, split_id, clip, 7])``, the pitch from
+``[seed, split_id, clip, 7, 0]``, frame f's sensor noise from
+``[seed, split_id, clip, 7, 1 + f]``; the 4-element seeds never meet the 3-element ones of
+the depth-completion samples. A clip rendered with more frames starts
 with the same frames.
 """
 
@@ -32,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ldc_jax.data.synthetic.config import SyntheticNightConfig
+from ldc_jax.data.synthetic.pitch import PitchWarp, pitch_rotation
 from ldc_jax.data.synthetic.raycast import _cast
 from ldc_jax.data.synthetic.samples import _split_id
 from ldc_jax.data.synthetic.scene import _layout, _Scene
@@ -45,8 +49,9 @@ _CORRIDOR = 2.0  # m: cars whose centre is this close to the ego path keep up wi
 @dataclass(frozen=True)
 class Trajectory:
     """A smooth ego path: ``speed`` m per frame along the heading ``yaw0 + yaw_rate * t``
-    (radians; positive turns +z towards +x), and a vertical bounce of ``bob`` m with
-    period ``bob_period`` frames."""
+    (radians; positive turns +z towards +x), a vertical bounce of ``bob`` m with period
+    ``bob_period`` frames, and the pitch ``pitch0 + pitch_amp * sin(2 pi t / pitch_period
+    + pitch_phase)`` (radians; positive lifts +z towards -y)."""
 
     speed: float
     yaw0: float
@@ -54,15 +59,29 @@ class Trajectory:
     bob: float
     bob_period: float
     bob_phase: float
+    pitch0: float = 0.0
+    pitch_amp: float = 0.0
+    pitch_period: float = 1.0
+    pitch_phase: float = 0.0
 
     @classmethod
-    def draw(cls, rng: np.random.Generator) -> "Trajectory":
+    def draw(cls, rng: np.random.Generator, pitch_rng: np.random.Generator | None = None) -> "Trajectory":
+        """A path from ``rng``, its pitch from ``pitch_rng`` (none without it)."""
+        pitch = {}
+        if pitch_rng is not None:
+            pitch = dict(pitch0=math.radians(pitch_rng.uniform(-0.5, 0.5)),
+                         pitch_amp=math.radians(pitch_rng.uniform(0.0, 0.5)),
+                         pitch_period=float(pitch_rng.uniform(8, 20)),
+                         pitch_phase=float(pitch_rng.uniform(0, 2 * math.pi)))
         return cls(speed=float(rng.uniform(0.3, 1.5)), yaw0=math.radians(rng.uniform(-2, 2)),
                    yaw_rate=math.radians(rng.uniform(-0.4, 0.4)), bob=float(rng.uniform(0, 0.02)),
-                   bob_period=float(rng.uniform(4, 9)), bob_phase=float(rng.uniform(0, 2 * math.pi)))
+                   bob_period=float(rng.uniform(4, 9)), bob_phase=float(rng.uniform(0, 2 * math.pi)), **pitch)
 
     def yaw(self, t: int) -> float:
         return self.yaw0 + self.yaw_rate * t
+
+    def pitch(self, t: int) -> float:
+        return self.pitch0 + self.pitch_amp * math.sin(2 * math.pi * t / self.pitch_period + self.pitch_phase)
 
     def origin(self, t: int) -> np.ndarray:
         """The camera centre at frame t (world, m)."""
@@ -75,10 +94,10 @@ class Trajectory:
         return np.array([x, y, z])
 
     def pose(self, t: int) -> np.ndarray:
-        """Camera-to-world 4x4 of frame t."""
+        """Camera-to-world 4x4 of frame t: the heading's turn, then the pitch."""
         c, s = math.cos(self.yaw(t)), math.sin(self.yaw(t))
         m = np.eye(4)
-        m[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        m[:3, :3] = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]) @ pitch_rotation(self.pitch(t))
         m[:3, 3] = self.origin(t)
         return m
 
@@ -156,7 +175,7 @@ def render_clip(clip: int, seed: int = 0, split: str = "train", frames: int = 3,
     key = [seed, _split_id(split), clip, _CLIP_STREAM]
     rng = np.random.default_rng(key)
     sc = _layout(rng, cfg)
-    traj = Trajectory.draw(rng)
+    traj = Trajectory.draw(rng, np.random.default_rng(key + [0]))
     speeds, traffic = _car_speeds(rng, sc, traj.speed)
     ego_local = ego_axis = None
     if sc.ego_light >= 0:
@@ -172,11 +191,12 @@ def render_clip(clip: int, seed: int = 0, split: str = "train", frames: int = 3,
     for t in range(frames):
         frng = np.random.default_rng(key + [1 + t])
         scene = _scene_at(sc, speeds * t, poses[t], ego_local, ego_axis)
-        cam = _posed_camera_rays(cfg, poses[t][:3, 3], traj.yaw(t))
+        warp = PitchWarp(cfg, traj.pitch(t))
+        cam = _posed_camera_rays(warp.canvas, poses[t][:3, 3], traj.yaw(t))
         s, pid, face = _cast(cam, scene)
-        night[t], day[t], material[t], _, used = _shade(frng, cfg, scene, cam, s, pid, face,
-                                                         exposure)
+        night[t], day[t], material[t], _, used = _shade(frng, warp.canvas, scene, cam, s, pid, face,
+                                                         exposure, warp=warp)
         exposure = exposure or used
-        depth[t] = np.minimum(s, np.float32(cfg.max_range))
+        depth[t] = np.minimum(warp.depth(s, pid, face), np.float32(cfg.max_range))
     return SyntheticClip(night=night, day=day, depth=depth, K=cfg.intrinsics(), poses=poses,
                          material=material, traffic=traffic, name=clip_name(clip, seed, split))

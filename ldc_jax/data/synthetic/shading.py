@@ -16,6 +16,7 @@ import numpy as np
 
 from ldc_jax.data.synthetic.config import SyntheticNightConfig
 from ldc_jax.data.synthetic.lights import _accumulate_lights, _glare
+from ldc_jax.data.synthetic.pitch import PitchWarp
 from ldc_jax.data.synthetic.raycast import _NORMAL_LUTS, FACE_CYLINDER, FACE_SPHERE, _Rays
 from ldc_jax.data.synthetic.scene import CAR, FACADE, FOLIAGE, LAMP, ROAD, SIDEWALK, _Scene
 from ldc_jax.data.synthetic.sensor import _noise, _tonemap, _vignette
@@ -60,10 +61,14 @@ def _unit(h: np.ndarray) -> np.ndarray:
 
 
 def _shade(rng, cfg: SyntheticNightConfig, sc: _Scene, cam: _Rays, s, pid, face,
-           exposure: tuple[float, float] | None = None):
+           exposure: tuple[float, float] | None = None, warp: PitchWarp | None = None):
     """Night and day images (uint8 (H, W, 3)), materials, glare positions and the
     (night, day) exposure used: the auto-exposure of this view, or ``exposure`` when
-    given (a clip locks its first frame's)."""
+    given (a clip locks its first frame's).
+
+    With ``warp`` (a pitched camera: ``cfg`` and ``cam`` are its level canvas), the linear
+    radiance and the materials are resampled to ``warp.cfg``'s pixels before exposure,
+    vignetting, noise and the tone map; the glare positions stay in canvas pixels."""
     H, W = s.shape
     env = sc.env
     h = cfg.camera_height
@@ -252,6 +257,9 @@ def _shade(rng, cfg: SyntheticNightConfig, sc: _Scene, cam: _Rays, s, pid, face,
     skyrow = zen + (env["sky_glow"].astype(f32)[:, None] - zen) * glow[None]
     np.copyto(rad, skyrow[:, :, None], where=sky[None])
     luv = _glare(rad, cfg, sc, s, cam)
+    sensor = cfg
+    if warp is not None:
+        rad, mat, sensor = warp.linear(rad), warp.nearest(mat), warp.cfg
     # Partial auto-exposure: pull the mean brightness (sqrt of the clipped linear value, on a
     # subsample) 70 % of the way (in log) towards a dark target; more exposure means more gain,
     # hence more noise.
@@ -261,13 +269,13 @@ def _shade(rng, cfg: SyntheticNightConfig, sc: _Scene, cam: _Rays, s, pid, face,
     k = k0 * float(np.clip((env["night_target"] / max(m0, 1e-4)) ** (2 * 0.7), 0.25, 4.0))
     if exposure is not None:
         k = exposure[0]
-    vig = _vignette(cfg) * f32(-env["vignette"])
+    vig = _vignette(sensor) * f32(-env["vignette"])
     vig += f32(1.0)
     vig *= f32(k)
     rad *= vig[None]
     gain = env["gain"] * max(1.0, k)
-    sd = rad * f32(cfg.shot_noise * gain)
-    sd += f32((cfg.read_noise * gain) ** 2)
+    sd = rad * f32(sensor.shot_noise * gain)
+    sd += f32((sensor.read_noise * gain) ** 2)
     np.sqrt(sd, out=sd)
     sd *= _noise(rng, rad.size).reshape(rad.shape)
     rad += sd
@@ -288,9 +296,11 @@ def _shade(rng, cfg: SyntheticNightConfig, sc: _Scene, cam: _Rays, s, pid, face,
     dglow = np.exp(-elev / 0.35).astype(f32)[None]
     dskyrow = dz + (env["day_horizon"].astype(f32)[:, None] - dz) * dglow
     np.copyto(radd, dskyrow[:, :, None], where=sky[None])
+    if warp is not None:
+        radd = warp.linear(radd)
     mean = float(radd[1, ::4, ::4].mean())
     kd = env["day_target"] / max(mean, 1e-6) if exposure is None else exposure[1]
     radd *= f32(kd)
-    radd += _noise(rng, radd.size).reshape(radd.shape) * f32(cfg.day_noise)
+    radd += _noise(rng, radd.size).reshape(radd.shape) * f32(sensor.day_noise)
     day = _tonemap(radd)
     return night, day, mat, luv, (k, kd)
