@@ -47,20 +47,27 @@ class PitchWarp:
         self.cfg, self.pitch = cfg, float(pitch)
         f = cfg.focal
         cx, cy = cfg.principal_point
-        v, u = np.mgrid[0:cfg.height, 0:cfg.width].astype(np.float64)
-        rays = np.stack([(u - cx) / f, (v - cy) / f, np.ones_like(u)], -1) @ pitch_rotation(pitch).T
-        self.dz = rays[..., 2].astype(np.float32)  # d_z of each output pixel's ray in the level camera
-        us, vs = f * rays[..., 0] / rays[..., 2] + cx, f * rays[..., 1] / rays[..., 2] + cy
+        c, s = math.cos(self.pitch), math.sin(self.pitch)
+        # A turn about x keeps rows: row v' of the pitched view is one row of the level view,
+        # its columns scaled about cx by 1 / d_z (d = R_x(p) (x', y', 1)).
+        y = (np.arange(cfg.height, dtype=np.float64) - cy) / f
+        x = (np.arange(cfg.width, dtype=np.float64) - cx) / f
+        dz = s * y + c
+        vs = f * (c * y - s) / dz + cy  # (H,)
+        us = f * x[None, :] / dz[:, None] + cx  # (H, W)
+        self.dz = np.broadcast_to(dz[:, None], (cfg.height, cfg.width)).astype(np.float32)
         left = max(0, math.ceil(-us.min())) + _MARGIN
         top = max(0, math.ceil(-vs.min())) + _MARGIN
         width = max(cfg.width, math.ceil(us.max()) + 1) + left + _MARGIN
         height = max(cfg.height, math.ceil(vs.max()) + 1) + top + _MARGIN
         self.canvas = dataclasses.replace(cfg, height=height, width=width, cx=cx + left, cy=cy + top)
         self.map_x = (us + left).astype(np.float32)
-        self.map_y = (vs + top).astype(np.float32)
-        self._near = (np.rint(self.map_y).astype(np.intp), np.rint(self.map_x).astype(np.intp))
+        self.map_y = np.broadcast_to((vs + top)[:, None], us.shape).astype(np.float32)
         r0, c0 = np.floor(self.map_y).astype(np.intp), np.floor(self.map_x).astype(np.intp)
-        self._corners = (r0, c0, (self.map_y - r0).astype(np.float32), (self.map_x - c0).astype(np.float32))
+        self._nearest_index = np.rint(self.map_y).astype(np.intp) * width + np.rint(self.map_x).astype(np.intp)
+        self._index = r0 * width + c0  # flat canvas index of the top-left neighbour
+        a, b = (self.map_y - r0).astype(np.float32), (self.map_x - c0).astype(np.float32)
+        self._weights = ((1 - a) * (1 - b), (1 - a) * b, a * (1 - b), a * b)
 
     def linear(self, x: np.ndarray) -> np.ndarray:
         """(C, canvas H, canvas W) float32 -> (C, H, W), bilinear."""
@@ -68,19 +75,21 @@ class PitchWarp:
 
     def nearest(self, x: np.ndarray) -> np.ndarray:
         """(canvas H, canvas W) labels -> (H, W)."""
-        return x[self._near]
+        return x.reshape(-1)[self._nearest_index]
 
     def depth(self, s: np.ndarray, pid: np.ndarray, face: np.ndarray) -> np.ndarray:
         """The level canvas's depth (metres, inf = nothing hit), primitive ids and face codes
         (``raycast._cast``'s) -> the pitched camera's depth (H, W) float32 metres."""
-        r0, c0, a, b = self._corners
-
-        def four(x: np.ndarray) -> np.ndarray:
-            return np.stack([x[r0, c0], x[r0, c0 + 1], x[r0 + 1, c0], x[r0 + 1, c0 + 1]])
-
-        q, ids, faces = four(s), four(pid), four(face)
-        smooth = np.isfinite(q).all(0) & (ids == ids[0]).all(0) & (faces == faces[0]).all(0)
-        inv = 1.0 / np.where(smooth, q, np.float32(1.0))
-        w = np.stack([(1 - a) * (1 - b), (1 - a) * b, a * (1 - b), a * b])
-        z = np.where(smooth, 1.0 / (w * inv).sum(0), s[self._near])
+        width = s.shape[1]
+        same = np.isfinite(s) & (pid == np.roll(pid, -1, 1)) & (face == np.roll(face, -1, 1))
+        same[:, -1] = False
+        # same[r, c]: (r, c) and (r, c + 1) are one face; both rows of a 2x2 block must be.
+        block = same & np.roll(same, -1, 0) & (pid == np.roll(pid, -1, 0)) & (face == np.roll(face, -1, 0))
+        block[-1] = False
+        i = self._index
+        smooth = block.reshape(-1)[i]
+        flat = s.reshape(-1)
+        inv = [1.0 / np.where(smooth, flat[j], np.float32(1.0)) for j in (i, i + 1, i + width, i + width + 1)]
+        z = 1.0 / sum(w * v for w, v in zip(self._weights, inv))
+        z = np.where(smooth, z, flat[self._nearest_index])
         return (z / self.dz).astype(np.float32)
