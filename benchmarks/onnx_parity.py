@@ -165,8 +165,8 @@ def to_onnx_model(checkpoint_dir: str | Path, height: int, width: int) -> onnx.M
                                 input_names=list(INPUT_NAMES), output_names=["depth"])
 
 
-def onnx_session(model: onnx.ModelProto) -> ort.InferenceSession:
-    """An onnxruntime CPU session of ``model`` (onnxruntime's default threads and optimisations)."""
+def onnx_runner(model: onnx.ModelProto) -> ort.InferenceSession:
+    """An onnxruntime CPU InferenceSession of ``model`` (onnxruntime's default threads and optimisations)."""
     options = ort.SessionOptions()
     options.log_severity_level = 3  # not the "Removing initializer ..." warnings of its graph optimiser
     return ort.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
@@ -183,7 +183,7 @@ def onnx_parity(checkpoint_dir: str | Path, height: int, width: int, *, runs: in
     ``one_axis_softmax`` against without it: float32 rounding), ``depth`` (the arrays
     ``{"onnx", "jax", "jax_rerouted"}``, each (1, H, W, 1) metres) and with ``runs`` > 0
     ``timings`` (``{"onnxruntime", "jax"}``: ``interleaved_medians``'s ``first_s`` (JAX's
-    compiling included, onnxruntime's session already built), ``median_ms``, ``min_ms``).
+    compiling included, its InferenceSession already built), ``median_ms``, ``min_ms``).
     With ``onnx_dir`` the model is written there as ``ldcnet_{H}x{W}.onnx``."""
     t0 = time.perf_counter()
     model = to_onnx_model(checkpoint_dir, height, width)
@@ -192,7 +192,7 @@ def onnx_parity(checkpoint_dir: str | Path, height: int, width: int, *, runs: in
     if onnx_dir is not None:
         onnx_dir.mkdir(parents=True, exist_ok=True)
         onnx.save(model, onnx_dir / f"ldcnet_{height}x{width}.onnx")
-    session = onnx_session(model)
+    runner = onnx_runner(model)
 
     fn, _, _ = export.depth_function(checkpoint_dir, weights_as_args=False)
     rgb, gray, sparse = inputs(height, width)
@@ -208,10 +208,10 @@ def onnx_parity(checkpoint_dir: str | Path, height: int, width: int, *, runs: in
                            "convert_s": convert_s}
     if runs > 0:
         row["timings"] = interleaved_medians({
-            "onnxruntime": lambda: session.run(None, feed),
+            "onnxruntime": lambda: runner.run(None, feed),
             "jax": lambda: jax.block_until_ready(jitted(*args)),
         }, runs)
-    depth = {"onnx": session.run(None, feed)[0], "jax": np.asarray(jitted(*args)), "jax_rerouted": rerouted}
+    depth = {"onnx": runner.run(None, feed)[0], "jax": np.asarray(jitted(*args)), "jax_rerouted": rerouted}
     row["max_abs_diff_m"] = float(np.max(np.abs(depth["onnx"] - depth["jax"])))
     row["max_depth_m"] = float(np.max(depth["jax"]))
     row["rerouted_max_abs_diff_m"] = float(np.max(np.abs(depth["jax_rerouted"] - depth["jax"])))
