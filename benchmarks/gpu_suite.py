@@ -1,6 +1,6 @@
 """The prepared GPU check of issue #10: train and inference images/s, float32 and bfloat16.
 
-    python benchmarks/gpu_suite.py [--out-dir DIR] [--budget-s 270] [--peak-tflops 989] [--dry-run]
+    python benchmarks/gpu_suite.py [--out-dir DIR] [--budget-s 330] [--peak-tflops 989] [--dry-run] [--no-sweep]
 
 Run by ``benchmarks/gpu.sh`` (which finds a Python with jax first). On one
 GPU, at 320x576 (the default config's training crop), global batch 12, bc=16,
@@ -26,8 +26,15 @@ All parts together get ``--budget-s`` seconds (a part that would run past it
 is killed and reported as failed); the exit status is non-zero if any part
 failed, or, without ``--dry-run``, if JAX sees no GPU.
 
-``--dry-run``: tiny sizes (64x128, batch 2, bc=4, 1024^2 matmul) on whatever
-backend there is, to check the script end to end on a CPU machine.
+Then the sweep (``--no-sweep`` skips it): the float32 train step at batch 4 and 32 (JAX's
+default matmul precision), and at batch 12 with ``jax_default_matmul_precision`` ``high``
+and ``highest`` (set through ``JAX_DEFAULT_MATMUL_PRECISION`` in the child: on a GPU
+``highest`` is true float32, the default TF32), five timed steps each, as one more table
+(``DIR/gpu_sweep.json``, in ``gpu_suite.md`` too). It runs last, so a sweep cut short by the
+budget leaves the main table whole.
+
+``--dry-run``: tiny sizes (64x128, batch 2, bc=4, 1024^2 matmul; the sweep at batch 1 and 4)
+on whatever backend there is, to check the script end to end on a CPU machine.
 """
 
 from __future__ import annotations
@@ -56,6 +63,57 @@ def suite_options(dtype: str, *, dry_run: bool) -> tsb.Options:
     if dry_run:
         return tsb.Options(height=64, width=128, batch=2, bc=4, dtype=dtype, runs=2, infer_runs=2, ceiling_size=1024)
     return tsb.Options(height=320, width=576, batch=12, bc=16, dtype=dtype, runs=10, infer_runs=20)
+
+
+def sweep_points(*, dry_run: bool) -> list[tuple[int, str]]:
+    """``(batch, matmul precision)`` of the float32 train-step sweep: the other batches at JAX's
+    default precision, then the main batch at the two higher precisions."""
+    main = suite_options("float32", dry_run=dry_run).batch
+    batches = (1, 4) if dry_run else (4, 32)
+    return [(b, "default") for b in batches] + [(main, p) for p in ("high", "highest")]
+
+
+def measure_sweep(ceiling: dict[str, Any], peak_tflops: float, deadline: float, *,
+                  dry_run: bool) -> list[dict[str, Any]]:
+    """The float32 train step at each of ``sweep_points`` within ``deadline`` (``time.monotonic``):
+    one row each, ``batch``, ``precision`` and the train part (or its error)."""
+    rows = []
+    for batch, precision in sweep_points(dry_run=dry_run):
+        opts = dataclasses.replace(suite_options("float32", dry_run=dry_run), batch=batch, runs=2 if dry_run else 5)
+        env = dict(os.environ)
+        if precision == "default":
+            env.pop("JAX_DEFAULT_MATMUL_PRECISION", None)
+        else:
+            env["JAX_DEFAULT_MATMUL_PRECISION"] = precision
+        remaining = deadline - time.monotonic()
+        if remaining <= 1.0:
+            train = {"mode": "train", "error": "not run: the budget was spent"}
+        else:
+            train = tsb.benchmark(opts, modes=("train",), ceiling=ceiling, peak_tflops=peak_tflops,
+                                  timeout=remaining, env=env)["train"]
+        rows.append({"batch": batch, "precision": precision, "train": train})
+    return rows
+
+
+def sweep_markdown(rows: list[dict[str, Any]]) -> str:
+    """The sweep's table: one float32 train-step row per (batch, precision)."""
+    lines = [
+        "Sweep: float32 train step",
+        "",
+        "| batch | matmul precision | compile (s) | median (ms) | images/s | TFLOP/s | % peak | peak memory (GiB) |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for row in rows:
+        part = row["train"]
+        if "error" in part:
+            lines.append(f"| {row['batch']} | {row['precision']} | failed: {part['error']} ||||||")
+            continue
+        mem = part["device_peak_gib"] if part.get("device_peak_gib") is not None else part["peak_rss_gib"]
+        lines.append(
+            f"| {row['batch']} | {row['precision']} | {part['compile_s']:.1f} | {part['median_ms']:.1f} | "
+            f"{part['images_per_s']:.1f} | {_tflops(part)} | {tsb._pct(part.get('fraction_of_peak'))} | {mem:.2f} |"
+        )
+    return "\n".join(lines)
 
 
 def _out_of_memory(part: dict[str, Any]) -> bool:
@@ -138,9 +196,11 @@ def markdown(summary: dict[str, Any]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out-dir", type=Path, default=Path(os.environ.get("OUT") or ROOT / "benchmarks" / "results"))
-    p.add_argument("--budget-s", type=float, default=270.0, help="seconds for all parts together")
+    p.add_argument("--budget-s", type=float, default=330.0, help="seconds for all parts together")
     p.add_argument("--peak-tflops", type=float, default=H100_SXM_BF16_DENSE_TFLOPS)
     p.add_argument("--dry-run", action="store_true", help="tiny sizes on any backend (CPU check)")
+    p.add_argument("--no-sweep", dest="sweep", action="store_false",
+                   help="skip the batch and matmul-precision sweep of the float32 train step")
     p.add_argument("--remat", default="auto", choices=["auto", "on", "off"],
                    help="train.remat: auto retries a failed (e.g. out-of-memory) train step with it")
     args = p.parse_args(argv)
@@ -167,17 +227,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         runs[dtype] = measure_dtype(opts, ceiling, args.peak_tflops, deadline, retry_remat=args.remat == "auto")
         failed += [f"{dtype}/{m}" for m in runs[dtype]["failed"]]
         tsb.write_json(args.out_dir / f"gpu_{dtype}.json", runs[dtype])
+    sweep: list[dict[str, Any]] = []
+    if args.sweep:
+        sweep = measure_sweep(ceiling, args.peak_tflops, deadline, dry_run=args.dry_run)
+        failed += [f"sweep/batch{r['batch']}/{r['precision']}" for r in sweep if "error" in r["train"]]
+        tsb.write_json(args.out_dir / "gpu_sweep.json", sweep)
     summary = {
         "platform": platform, "device": device, "device_count": count, "dry_run": args.dry_run,
+        "sweep": sweep,
         "setting": f"{first.height}x{first.width}, batch {first.batch}, bc={first.bc}, 1 device",
         "peak_tflops": args.peak_tflops, "peak_source": peak_source, "ceiling": ceiling, "runs": runs,
         "failed": failed, "budget_s": args.budget_s, "wall_s": time.monotonic() - t0, "env": tsb.environment(),
     }
     tsb.write_json(args.out_dir / "gpu_suite.json", summary)
-    table = markdown(summary)
+    table = markdown(summary) + ("\n\n" + sweep_markdown(sweep) if sweep else "")
     (args.out_dir / "gpu_suite.md").write_text(table + "\n")
     print(table)
-    print(f"[gpu_suite] wrote gpu_suite.json, gpu_suite.md, gpu_float32.json, gpu_bfloat16.json in {args.out_dir}", flush=True)
+    written = "gpu_suite.json, gpu_suite.md, gpu_float32.json, gpu_bfloat16.json"
+    written += ", gpu_sweep.json" if sweep else ""
+    print(f"[gpu_suite] wrote {written} in {args.out_dir}", flush=True)
     if failed:
         print(f"[gpu_suite] FAILED: {', '.join(failed)}", file=sys.stderr)
         return 1

@@ -484,6 +484,7 @@ def environment() -> dict[str, Any]:
         "XLA_FLAGS": os.environ.get("XLA_FLAGS"),
         # True makes every program slower to run (the test suite's setting, tests/conftest.py).
         "jax_disable_most_optimizations": bool(jax.config.read("jax_disable_most_optimizations")),
+        "jax_default_matmul_precision": jax.config.jax_default_matmul_precision,
         "JAX_COMPILATION_CACHE_DIR": os.environ.get("JAX_COMPILATION_CACHE_DIR"),
         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }

@@ -37,7 +37,7 @@ def test_dry_run_measures_both_dtypes_train_and_inference(dry_run):
     # The children inherit the suite's compile setting, and the JSON says which it was.
     assert summary["env"]["jax_disable_most_optimizations"] == jax.config.read("jax_disable_most_optimizations")
     assert sorted(p.name for p in out.iterdir()) == ["gpu_bfloat16.json", "gpu_float32.json", "gpu_suite.json",
-                                                      "gpu_suite.md"]
+                                                      "gpu_suite.md", "gpu_sweep.json"]
     table = (out / "gpu_suite.md").read_text().splitlines()
     rows = [line for line in table if line.startswith(("| float32 |", "| bfloat16 |"))]
     assert [r.split("|")[1:3] for r in rows] == [
@@ -83,3 +83,25 @@ def test_bfloat16_compute_changes_the_loss_a_little(dry_run):
     assert f32["params"] == bf16["params"]
     assert f32["last_loss"] != bf16["last_loss"]
     assert math.isclose(f32["last_loss"], bf16["last_loss"], rel_tol=0.02)
+
+
+def test_the_sweep_runs_each_batch_and_precision_in_its_child(dry_run):
+    out, summary, _ = dry_run
+    sweep = json.loads((out / "gpu_sweep.json").read_text())
+    assert sweep == summary["sweep"]
+    assert [(r["batch"], r["precision"]) for r in sweep] == [(1, "default"), (4, "default"), (2, "high"),
+                                                              (2, "highest")]
+    for row in sweep:
+        train = row["train"]
+        assert "error" not in train, row
+        assert train["setting"]["batch"] == row["batch"] and train["median_ms"] > 0
+        # The child ran under the precision asked for (None: JAX's default).
+        expected = None if row["precision"] == "default" else row["precision"]
+        assert train["env_start"]["jax_default_matmul_precision"] == expected, row
+    # One image of work per sample: batch 4's step does about 4x batch 1's FLOPs.
+    assert 3.5 < sweep[1]["train"]["flops"] / sweep[0]["train"]["flops"] < 4.5
+    table = (out / "gpu_suite.md").read_text()
+    rows = [line for line in table.split("Sweep: float32 train step")[1].splitlines() if line.startswith("| ") and
+            line.split("|")[1].strip().isdigit()]
+    assert [r.split("|")[1:3] for r in rows] == [[" 1 ", " default "], [" 4 ", " default "], [" 2 ", " high "],
+                                                 [" 2 ", " highest "]]
