@@ -108,7 +108,7 @@ def sweep_markdown(rows: list[dict[str, Any]]) -> str:
         if "error" in part:
             lines.append(f"| {row['batch']} | {row['precision']} | failed: {part['error']} ||||||")
             continue
-        mem = part["device_peak_gib"] if part.get("device_peak_gib") is not None else part["peak_rss_gib"]
+        mem = _memory_gib(part)
         lines.append(
             f"| {row['batch']} | {row['precision']} | {part['compile_s']:.1f} | {part['median_ms']:.1f} | "
             f"{part['images_per_s']:.1f} | {_tflops(part)} | {tsb._pct(part.get('fraction_of_peak'))} | {mem:.2f} |"
@@ -147,6 +147,11 @@ def measure_dtype(
     return results
 
 
+def _memory_gib(part: dict[str, Any]) -> float:
+    """The device's peak memory where the backend reports it, else the process's peak RSS (GiB)."""
+    return part["device_peak_gib"] if part.get("device_peak_gib") is not None else part["peak_rss_gib"]
+
+
 def _tflops(part: dict[str, Any]) -> str:
     return "-" if part.get("achieved_gflops") is None else f"{part['achieved_gflops'] / 1e3:.1f}"
 
@@ -177,7 +182,7 @@ def markdown(summary: dict[str, Any]) -> str:
             if "error" in part:
                 lines.append(f"| {dtype} | {label} | failed: {part['error']} ||||||||")
                 continue
-            mem = part["device_peak_gib"] if part.get("device_peak_gib") is not None else part["peak_rss_gib"]
+            mem = _memory_gib(part)
             per_image = "-" if part.get("gflop_per_image") is None else f"{part['gflop_per_image'] / 1e3:.3f}"
             lines.append(
                 f"| {dtype} | {label} | {part['compile_s']:.1f} | {part['median_ms']:.1f} | {part['images_per_s']:.1f} | "
