@@ -12,7 +12,7 @@ from flax import nnx
 
 from configs import enhance_sci, enhance_sci_ricd
 from ldc_jax.data import image_io
-from ldc_jax.data.images import CropFlip, ImageFolderSource, crop_flip, image_dataset
+from ldc_jax.data.images import CropFlip, ImageFolderSource, SyntheticNightImages, crop_flip, image_dataset
 from ldc_jax.enhance import compare as enhance_compare
 from ldc_jax.enhance import inference as enhance
 from ldc_jax.enhance import train as enhance_train
@@ -172,3 +172,13 @@ def test_compare_table_and_figure(tmp_path):
     assert "| identity (input) |" in table and "NIQE" in table and "| - | - |" in table
     png = enhance_compare.figure(methods, imgs / "dark.png", tmp_path / "fig.png")
     assert cv2.imread(str(png)) is not None
+
+
+def test_noise_scale_scales_the_night_noise_only():
+    renders = {s: SyntheticNightImages(2, 0, "train", 48, 80, noise_scale=s)[1] for s in (0.0, 0.25, 1.0)}
+    for s in (0.25, 1.0):
+        np.testing.assert_array_equal(renders[s]["day_rgb"], renders[0.0]["day_rgb"])
+    away = {s: float(np.abs(renders[s]["rgb"] - renders[0.0]["rgb"]).mean()) for s in (0.25, 1.0)}
+    assert 0.0 < away[0.25] < 0.5 * away[1.0], away
+    with pytest.raises(ValueError, match="noise_scale"):
+        SyntheticNightImages(1, 0, "train", 48, 80, noise_scale=-1.0)
