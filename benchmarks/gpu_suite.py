@@ -76,7 +76,8 @@ def sweep_points(*, dry_run: bool) -> list[tuple[int, str]]:
 def measure_sweep(ceiling: dict[str, Any], peak_tflops: float, deadline: float, *,
                   dry_run: bool) -> list[dict[str, Any]]:
     """The float32 train step at each of ``sweep_points`` within ``deadline`` (``time.monotonic``):
-    one row each, ``batch``, ``precision`` and the train part (or its error)."""
+    one row each, ``batch``, ``precision`` and the train part (or its error). A point that runs out
+    of memory is tried once more with ``train.remat=True``, as the main table's step is."""
     rows = []
     for batch, precision in sweep_points(dry_run=dry_run):
         opts = dataclasses.replace(suite_options("float32", dry_run=dry_run), batch=batch, runs=2 if dry_run else 5)
@@ -91,6 +92,13 @@ def measure_sweep(ceiling: dict[str, Any], peak_tflops: float, deadline: float, 
         else:
             train = tsb.benchmark(opts, modes=("train",), ceiling=ceiling, peak_tflops=peak_tflops,
                                   timeout=remaining, env=env)["train"]
+            if _out_of_memory(train) and deadline - time.monotonic() > 1.0:
+                print(f"[gpu_suite] sweep batch {batch}: {train['error']}; retrying with train.remat=True", flush=True)
+                remat = dataclasses.replace(opts, sets=[*opts.sets, "train.remat=True"])
+                retry = tsb.benchmark(remat, modes=("train",), ceiling=ceiling, peak_tflops=peak_tflops,
+                                      timeout=max(deadline - time.monotonic(), 0.0), env=env)["train"]
+                retry["remat_retry_after"] = train["error"]
+                train = retry
         rows.append({"batch": batch, "precision": precision, "train": train})
     return rows
 
@@ -108,9 +116,10 @@ def sweep_markdown(rows: list[dict[str, Any]]) -> str:
         if "error" in part:
             lines.append(f"| {row['batch']} | {row['precision']} | failed: {part['error']} ||||||")
             continue
+        precision = row["precision"] + (" (remat)" if part.get("remat_retry_after") else "")
         mem = _memory_gib(part)
         lines.append(
-            f"| {row['batch']} | {row['precision']} | {part['compile_s']:.1f} | {part['median_ms']:.1f} | "
+            f"| {row['batch']} | {precision} | {part['compile_s']:.1f} | {part['median_ms']:.1f} | "
             f"{part['images_per_s']:.1f} | {_tflops(part)} | {tsb._pct(part.get('fraction_of_peak'))} | {mem:.2f} |"
         )
     return "\n".join(lines)

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
+from benchmarks import gpu_suite
 from benchmarks import train_step as tsb
 from tests.conftest import ROOT, SUBPROCESS_ENV
 
@@ -105,3 +106,21 @@ def test_the_sweep_runs_each_batch_and_precision_in_its_child(dry_run):
             line.split("|")[1].strip().isdigit()]
     assert [r.split("|")[1:3] for r in rows] == [[" 1 ", " default "], [" 4 ", " default "], [" 2 ", " high "],
                                                  [" 2 ", " highest "]]
+
+
+def test_a_sweep_point_out_of_memory_is_retried_with_remat(monkeypatch):
+    asked = []
+
+    def fake_benchmark(opts, **kwargs):
+        asked.append((opts.batch, "train.remat=True" in opts.sets, kwargs["env"].get("JAX_DEFAULT_MATMUL_PRECISION")))
+        if opts.batch == 32 and "train.remat=True" not in opts.sets:
+            return {"train": {"mode": "train", "error": "child exited with status 1: RESOURCE_EXHAUSTED"}}
+        return {"train": {"compile_s": 1.0, "median_ms": 2.0, "images_per_s": 3.0, "peak_rss_gib": 1.0}}
+
+    monkeypatch.setattr(gpu_suite.tsb, "benchmark", fake_benchmark)
+    rows = gpu_suite.measure_sweep({}, 989.0, time.monotonic() + 60, dry_run=False)
+    assert asked == [(4, False, None), (32, False, None), (32, True, None), (12, False, "high"), (12, False, "highest")]
+    assert "RESOURCE_EXHAUSTED" in rows[1]["train"]["remat_retry_after"]
+    assert "| 32 | default (remat) |" in gpu_suite.sweep_markdown(rows)
+    late = gpu_suite.measure_sweep({}, 989.0, time.monotonic() - 1, dry_run=False)  # the budget is spent
+    assert all(r["train"]["error"] == "not run: the budget was spent" for r in late) and len(asked) == 5
