@@ -4,12 +4,15 @@ results as JSON."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import platform
 import resource
 import statistics
+import subprocess
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -111,6 +114,42 @@ def interleaved_medians(calls: dict[str, Callable[[], None]], runs: int) -> dict
         name: {"first_s": first[name], "median_ms": statistics.median(t), "min_ms": min(t)}
         for name, t in times.items()
     }
+
+
+@contextlib.contextmanager
+def released_checkout(path: str | Path, *, marker: str, required: Sequence[str], what: str,
+                      url: str) -> Iterator[Path]:
+    """The folder holding a released code's files: ``path`` itself when it has ``marker``,
+    else ``HEAD`` of the bare git directory ``path`` extracted to a temporary folder (removed
+    on exit). ``FileNotFoundError`` naming ``path`` when it is neither, or lacks ``required``."""
+    path = Path(path).expanduser().resolve()
+    if (path / marker).is_file():
+        stack: contextlib.AbstractContextManager = contextlib.nullcontext(None)
+    elif (path / "HEAD").is_file() and (path / "objects").is_dir():
+        stack = tempfile.TemporaryDirectory(prefix="released_")
+    else:
+        raise FileNotFoundError(
+            f"{path}: not the released {what} code (no {marker}) and not a bare git directory "
+            f"(no HEAD and objects/); clone {url} and pass that folder"
+        )
+    with stack as tmp:
+        tree = path
+        if tmp is not None:
+            tree = Path(tmp)
+            archive = subprocess.run(["git", "--git-dir", str(path), "archive", "HEAD"], capture_output=True, check=False)
+            if archive.returncode != 0:
+                raise RuntimeError(f"{path}: git archive HEAD failed: {archive.stderr.decode(errors='replace').strip()}")
+            subprocess.run(["tar", "-x", "-C", str(tree)], input=archive.stdout, check=True)
+        missing = [name for name in required if not (tree / name).is_file()]
+        if missing:
+            raise FileNotFoundError(f"{path}: the released code lacks {', '.join(missing)}")
+        yield tree
+
+
+def git_head(path: str | Path) -> str | None:
+    """The commit of ``HEAD`` in a checkout or a bare git directory, or None when git cannot say."""
+    rev = subprocess.run(["git", "-C", str(path), "rev-parse", "HEAD"], capture_output=True, text=True, check=False)
+    return (rev.stdout.strip() or None) if rev.returncode == 0 else None
 
 
 def max_rel_diff(a: Any, ref: Any) -> float:

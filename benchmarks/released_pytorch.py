@@ -43,12 +43,10 @@ import contextlib
 import importlib
 import math
 import os
-import subprocess
 import sys
-import tempfile
 import time
 import types
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -56,7 +54,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import peak_rss_gib, time_calls, write_results  # noqa: E402
+from benchmarks.common import peak_rss_gib, released_checkout, time_calls, write_results  # noqa: E402
 
 # The release's input normalisation (configs/GNS.yaml, 8-bit RGB).
 RGB_MEAN = (90.995, 96.2278, 94.3213)
@@ -70,32 +68,11 @@ def log(msg: str) -> None:
     print(f"[released_pytorch.py {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-@contextlib.contextmanager
-def released_tree(path: str | Path) -> Iterator[Path]:
+def released_tree(path: str | Path) -> contextlib.AbstractContextManager[Path]:
     """The folder holding the released code's files: ``path`` itself when it has them,
     else ``HEAD`` of the bare git directory ``path`` extracted to a temporary folder."""
-    path = Path(path).expanduser().resolve()
-    if (path / "models.py").is_file():
-        tree = path
-        stack = contextlib.nullcontext()
-    elif (path / "HEAD").is_file() and (path / "objects").is_dir():
-        stack = tempfile.TemporaryDirectory(prefix="ldcnet_released_")
-    else:
-        raise FileNotFoundError(
-            f"{path}: not the released LDCNet code (no models.py) and not a bare git directory "
-            "(no HEAD and objects/); clone https://github.com/yanzq95/LDCNet and pass that folder"
-        )
-    with stack as tmp:
-        if tmp is not None:
-            tree = Path(tmp)
-            archive = subprocess.run(["git", "--git-dir", str(path), "archive", "HEAD"], capture_output=True, check=False)
-            if archive.returncode != 0:
-                raise RuntimeError(f"{path}: git archive HEAD failed: {archive.stderr.decode(errors='replace').strip()}")
-            subprocess.run(["tar", "-x", "-C", str(tree)], input=archive.stdout, check=True)
-        missing = [name for name in RELEASED_FILES if not (tree / name).is_file()]
-        if missing:
-            raise FileNotFoundError(f"{path}: the released code lacks {', '.join(missing)}")
-        yield tree
+    return released_checkout(path, marker="models.py", required=RELEASED_FILES, what="LDCNet",
+                             url="https://github.com/yanzq95/LDCNet")
 
 
 def _install_encoding_stand_in(torch: Any) -> bool:

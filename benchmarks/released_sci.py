@@ -46,13 +46,11 @@ night frames of ``FIXTURES/night_rgb`` and ``FIXTURES/sci/input`` (SCI's
 from __future__ import annotations
 
 import argparse
-import ast
 import contextlib
 import importlib
 import json
 import math
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -67,7 +65,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import cpu_description  # noqa: E402
+from benchmarks.common import cpu_description, git_head, released_checkout  # noqa: E402
+from benchmarks.train_step import set_value  # noqa: E402
 from configs import enhance_sci  # noqa: E402
 from ldc_jax.data.image_io import read_rgb, to_float  # noqa: E402
 from ldc_jax.data.images import CropFlip, image_dataset  # noqa: E402
@@ -92,32 +91,9 @@ def log(msg: str) -> None:
 def sci_tree(path: str | Path) -> Iterator[tuple[Path, str | None]]:
     """``(folder holding SCI's model.py and loss.py, commit or None)``: ``path`` itself when it
     holds them, else ``HEAD`` of the bare git directory ``path`` extracted to a temporary folder."""
-    path = Path(path).expanduser().resolve()
-    if (path / "model.py").is_file():
-        rev = subprocess.run(["git", "-C", str(path), "rev-parse", "HEAD"], capture_output=True, text=True)
-        stack: Any = contextlib.nullcontext(None)
-        commit = rev.stdout.strip() if rev.returncode == 0 else None
-    elif (path / "HEAD").is_file() and (path / "objects").is_dir():
-        stack = tempfile.TemporaryDirectory(prefix="sci_released_")
-        rev = subprocess.run(["git", "--git-dir", str(path), "rev-parse", "HEAD"], capture_output=True, text=True)
-        commit = rev.stdout.strip() or None
-    else:
-        raise FileNotFoundError(
-            f"{path}: not the released SCI code (no model.py) and not a bare git directory "
-            "(no HEAD and objects/); clone https://github.com/vis-opt-group/SCI and pass that folder"
-        )
-    with stack as tmp:
-        tree = path
-        if tmp is not None:
-            tree = Path(tmp)
-            archive = subprocess.run(["git", "--git-dir", str(path), "archive", "HEAD"], capture_output=True)
-            if archive.returncode != 0:
-                raise RuntimeError(f"{path}: git archive HEAD failed: {archive.stderr.decode(errors='replace')}")
-            subprocess.run(["tar", "-x", "-C", str(tree)], input=archive.stdout, check=True)
-        missing = [name for name in RELEASED_FILES if not (tree / name).is_file()]
-        if missing:
-            raise FileNotFoundError(f"{path}: the released code lacks {', '.join(missing)}")
-        yield tree, commit
+    with released_checkout(path, marker="model.py", required=RELEASED_FILES, what="SCI",
+                           url="https://github.com/vis-opt-group/SCI") as tree:
+        yield tree, git_head(Path(path).expanduser().resolve())
 
 
 def import_released(tree: Path) -> Any:
@@ -207,20 +183,10 @@ def ours_config(args: argparse.Namespace, workdir: Path) -> Any:
     c.train.eval_every = 0
     c.train.num_previews = 1
     for item in args.ours_set:
-        key, sep, raw = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--ours-set wants KEY=VALUE, got {item!r}")
         try:
-            value = ast.literal_eval(raw)
-        except (ValueError, SyntaxError):
-            value = raw
-        node = c
-        *parents, leaf = key.split(".")
-        for p in parents:
-            node = node[p]
-        if leaf not in node:
-            raise SystemExit(f"--ours-set: the config has no {key!r}")
-        node[leaf] = value
+            set_value(c, item)
+        except (ValueError, KeyError) as e:
+            raise SystemExit(f"--ours-set: {e}") from None
     return c
 
 
