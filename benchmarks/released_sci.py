@@ -59,7 +59,9 @@ from pathlib import Path
 from typing import Any
 
 import cv2
+import jax
 import numpy as np
+from flax import nnx
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
@@ -68,10 +70,17 @@ if str(ROOT) not in sys.path:
 from benchmarks.common import cpu_description, git_head, released_checkout  # noqa: E402
 from benchmarks.train_step import set_value  # noqa: E402
 from configs import enhance_sci  # noqa: E402
-from ldc_jax.data.image_io import read_rgb, to_float  # noqa: E402
+from ldc_jax.data.image_io import list_images, read_rgb, to_float  # noqa: E402
 from ldc_jax.data.images import CropFlip, image_dataset  # noqa: E402
 from ldc_jax.data.pipeline import train_iterator  # noqa: E402
+from ldc_jax.enhance import train as enhance_train  # noqa: E402
+from ldc_jax.enhance.compare import load_method  # noqa: E402
+from ldc_jax.enhance.inference import enhance_image  # noqa: E402
+from ldc_jax.enhance.train import make_source  # noqa: E402
 from ldc_jax.metrics.illumination import illumination_metrics  # noqa: E402
+from ldc_jax.models import functional  # noqa: E402
+from ldc_jax.train import step as ts  # noqa: E402
+from ldc_jax.train.checkpoint import TrainCheckpointer  # noqa: E402
 
 RELEASED_FILES = ("model.py", "loss.py")
 METRICS = ("gain", "rho", "spread")
@@ -192,8 +201,6 @@ def ours_config(args: argparse.Namespace, workdir: Path) -> Any:
 
 def training_images(config: Any) -> list[np.ndarray]:
     """The renders ``ldc_jax.enhance.train.train`` trains on, (H, W, 3) float32 in [0, 1]."""
-    from ldc_jax.enhance.train import make_source  # noqa: PLC0415
-
     source = make_source(config.data, "train")
     return [source[i]["rgb"] for i in range(len(source))]
 
@@ -225,8 +232,6 @@ def _synthetic(data_cfg: Any) -> Any:
 def eval_sets(config: Any, fixtures: Path | None, max_side: int) -> dict[str, list[dict[str, Any]]]:
     """``{set name: [{"name", "rgb" (H, W, 3) float32 in [0, 1]}]}``: the synthetic test split and
     the real night folders of ``fixtures`` that exist."""
-    from ldc_jax.enhance.train import make_source  # noqa: PLC0415
-
     test = make_source(_synthetic(config.data), "test")
     sets = {"synthetic_test": [{"name": test[i]["name"], "rgb": test[i]["rgb"]} for i in range(len(test))]}
     for name, folder in (("night_rgb", "night_rgb"), ("sci_medium", "sci/input")):
@@ -234,8 +239,7 @@ def eval_sets(config: Any, fixtures: Path | None, max_side: int) -> dict[str, li
         if root is None or not root.is_dir():
             log(f"no {root}: the {name} set is left out")
             continue
-        paths = sorted(p for p in root.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp"))
-        sets[name] = [{"name": p.stem, "rgb": shrink(to_float(read_rgb(p)), max_side)} for p in paths]
+        sets[name] = [{"name": p.stem, "rgb": shrink(to_float(read_rgb(p)), max_side)} for p in list_images(root)]
     return sets
 
 
@@ -374,15 +378,7 @@ def run_ours(args: argparse.Namespace, config: Any, sets: dict[str, list[dict[st
              keep: str) -> tuple[dict[str, Any], dict[str, Any]]:
     """Train ours with ``ldc_jax.enhance.train.train``; evaluate each checkpoint and the export.
     Returns ``(JSON record, {keep: (illumination, enhanced)} at the last step)``."""
-    import jax  # noqa: PLC0415
-    from flax import nnx  # noqa: PLC0415
 
-    from ldc_jax.enhance import train as enhance_train  # noqa: PLC0415
-    from ldc_jax.enhance.compare import load_method  # noqa: PLC0415
-    from ldc_jax.enhance.inference import enhance_image  # noqa: PLC0415
-    from ldc_jax.models import functional  # noqa: PLC0415
-    from ldc_jax.train import step as ts  # noqa: PLC0415
-    from ldc_jax.train.checkpoint import TrainCheckpointer  # noqa: PLC0415
 
     if workdir.exists() and any(workdir.iterdir()):
         raise SystemExit(f"{workdir} is not empty: ours would resume from its checkpoints")

@@ -10,10 +10,11 @@ per workdir, so a new workdir with the same config starts warm:
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import jax
+
+from ldc_jax.paths import user_cache_dir
 
 # Programs that compile faster than this are not worth a disk entry.
 MIN_COMPILE_SECONDS = 0.5
@@ -21,8 +22,7 @@ MIN_COMPILE_SECONDS = 0.5
 
 def default_cache_dir() -> Path:
     """The per-user cache directory (``$XDG_CACHE_HOME`` or ``~/.cache``, then ``ldc_jax/jax``)."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "ldc_jax" / "jax"
+    return user_cache_dir("jax")
 
 
 def enable_compilation_cache(enabled: bool = True) -> Path | None:

@@ -46,6 +46,7 @@ import numpy as np
 from ldc_jax.data import lidar
 from ldc_jax.data.image_io import KITTI_DEPTH_SCALE, DataError, read_list_lines
 from ldc_jax.data.paired import DataWarning, PairedDepthDataset, listing
+from ldc_jax.paths import user_cache_dir
 
 PROJECTION_VERSION = 1  # bump when the projection changes, so old cache entries stop matching
 CALIB_FILES = ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt")
@@ -54,8 +55,7 @@ NO_CACHE = "off"
 
 def default_cache_dir() -> Path:
     """``$XDG_CACHE_HOME/ldc_jax/kitti_raw`` (``~/.cache`` when the variable is unset)."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "ldc_jax" / "kitti_raw"
+    return user_cache_dir("kitti_raw")
 
 
 def camera_index(cam: str) -> int:
