@@ -489,7 +489,7 @@ def main(argv=None) -> None:
     p.add_argument("--batch", type=int, default=1)
     p.add_argument("--bc", type=int, default=16)
     p.add_argument("--conv-transpose", default="model", choices=["model", *sorted(CONV_TRANSPOSE)])
-    p.add_argument("--conv-impl", default="xla", choices=["xla", "fast_wgrad"])
+    p.add_argument("--conv-impl", default="xla", choices=["xla", "fast_wgrad", "auto"])
     p.add_argument("--components", default="all",
                    help=f"comma-separated subset of {','.join(COMPONENTS)}")
     p.add_argument("--runs", type=int, default=3)

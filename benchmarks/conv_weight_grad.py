@@ -1,7 +1,7 @@
 """XLA's own convolution weight gradient against ``conv2d_fast_wgrad``'s (issue #10).
 
     python benchmarks/conv_weight_grad.py [--runs 5] [--dtype float32] [--cases 3x3-64,1x1-64]
-        [--chunk-bytes N] [--torch] [--out results.json]
+        [--chunk-bytes N] [--torch] [--transposed] [--out results.json]
 
 For every case (one convolution, NHWC x HWIO) four jitted functions are timed:
 
@@ -19,7 +19,11 @@ all of them alike); median and min of the wall times, each ended by
 ``block_until_ready``. FLOPs: 2 per multiply-add; a weight gradient is
 ``2 N Ho Wo kh kw C_in C_out``, as is the forward and the input gradient, so a
 step counts three times that. The two weight gradients are compared (max
-relative difference) as a check that the timed code computes the same thing.
+relative difference) as a check that the timed code computes the same thing. The
+last column is the form ``conv_impl="auto"`` picks for the case on this backend
+(``ldc_jax.ops.conv_select``). ``--transposed`` also times ``TRANSPOSED_CASES``:
+the pullback of a stride-2 ``conv_transpose2d_fast_wgrad`` with XLA's kernel
+gradient and with the blocked one.
 
 ``--torch`` (float32 only; needs PyTorch) also times, in the same interleaved
 loop, our forward (``fast fwd``) and input gradient (``fast dx``, JAX's own)
@@ -57,6 +61,8 @@ from benchmarks.common import (  # noqa: E402
 )
 from ldc_jax import ops  # noqa: E402
 from ldc_jax.ops import conv_vjp  # noqa: E402
+from ldc_jax.ops.conv_fast import conv_transpose2d_fast_wgrad  # noqa: E402
+from ldc_jax.ops.conv_select import conv_macs, select_conv_impl, select_transpose_wgrad  # noqa: E402
 from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad  # noqa: E402
 
 # name: (batch, height, width, C_in, C_out, kernel, stride)
@@ -74,6 +80,28 @@ CASES = {
     "3x3-32": (1, 320, 640, 32, 32, 3, 1),
     "5x5-3-32": (1, 320, 640, 3, 32, 5, 1),
     "3x3-3": (1, 320, 640, 3, 3, 3, 1),
+    # The demo's layers (bc=4, 4 x 64 x 128 crops) and one between: where the two forms
+    # cross over (ldc_jax.ops.conv_select's thresholds).
+    "demo-3x3-16": (4, 64, 128, 16, 16, 3, 1),
+    "demo-3x3-32": (4, 32, 64, 32, 32, 3, 1),
+    "demo-3x3-64": (4, 16, 32, 64, 64, 3, 1),
+    "demo-3x3-64-small": (4, 8, 16, 64, 64, 3, 1),
+    "demo-3x3-16-s2": (4, 64, 128, 16, 32, 3, 2),
+    "demo-5x5-3-8": (4, 64, 128, 3, 8, 5, 1),
+    "mid-3x3-32": (1, 128, 256, 32, 32, 3, 1),
+}
+
+# Transposed convolutions (3x3, stride 2, as LDCNet's decoders), (batch, height, width,
+# C_in, C_out) of the input: the demo's four and the full-size four.
+TRANSPOSED_CASES = {
+    "t-demo-64-64-small": (4, 8, 16, 64, 64),
+    "t-demo-64-64": (4, 16, 32, 64, 64),
+    "t-demo-64-32": (4, 32, 64, 64, 32),
+    "t-demo-32-16": (4, 32, 64, 32, 16),
+    "t-256-256-small": (1, 20, 40, 256, 256),
+    "t-256-256": (1, 40, 80, 256, 256),
+    "t-256-128": (1, 80, 160, 256, 128),
+    "t-128-64": (1, 160, 320, 128, 64),
 }
 
 FUNCTIONS = ("xla_wgrad", "fast_wgrad", "xla_step", "fast_step")
@@ -169,6 +197,8 @@ def run_case(name: str, spec, dtype, runs: int, seed: int = 0, with_torch: bool 
                   "kernel": k, "stride": stride, "out_height": ho, "out_width": wo},
         "wgrad_gflop": flops / 1e9,
         "wgrad_max_rel_diff": wgrad_rel_diff,
+        "macs": conv_macs(x.shape, kern.shape, stride),
+        "auto": select_conv_impl(x.shape, kern.shape, stride),
     }
     if with_torch:
         result["torch_wgrad_max_rel_diff"] = max_rel_diff(
@@ -196,6 +226,33 @@ def run_case(name: str, spec, dtype, runs: int, seed: int = 0, with_torch: bool 
             for part in ("fwd", "dx", "wgrad", "step")
         }
     return result
+
+
+def run_transposed_case(name: str, spec, dtype, runs: int, seed: int = 0) -> dict:
+    """Input and kernel gradients (``jax.vjp``'s pullback) of one ``ConvTranspose``-style
+    convolution, its kernel gradient as XLA's (``wgrad="xla"``) and as blocked products."""
+    n, h, w, cin, cout = spec
+    r = np.random.default_rng(seed)
+    x = jnp.asarray(r.standard_normal((n, h, w, cin)), dtype)
+    kern = jnp.asarray(r.standard_normal((3, 3, cin, cout)) / np.sqrt(9 * cin), jnp.float32)
+    g = jnp.asarray(r.standard_normal((n, 2 * h, 2 * w, cout)), dtype)
+    calls, outs = {}, {}
+    for form in ("xla", "blocked"):
+        f = jax.jit(lambda x, k, g, form=form: jax.vjp(
+            lambda x, k: conv_transpose2d_fast_wgrad(x, k, wgrad=form), x, k)[1](g))
+        compiled = f.lower(x, kern, g).compile()
+        calls[form] = lambda c=compiled: jax.block_until_ready(c(x, kern, g))
+        outs[form] = calls[form]()
+    timed = interleaved_medians(calls, runs)
+    return {
+        "name": name,
+        "shape": {"batch": n, "height": h, "width": w, "c_in": cin, "c_out": cout},
+        "xla_ms": timed["xla"]["median_ms"],
+        "blocked_ms": timed["blocked"]["median_ms"],
+        "speedup": timed["xla"]["median_ms"] / timed["blocked"]["median_ms"],
+        "wgrad_max_rel_diff": max_rel_diff(outs["blocked"][1], outs["xla"][1]),
+        "auto": select_transpose_wgrad(),
+    }
 
 
 def benchmark(args) -> dict:
@@ -232,6 +289,11 @@ def benchmark(args) -> dict:
         case = run_case(name, CASES[name], jnp.dtype(args.dtype), args.runs, args.seed, with_torch=args.torch)
         results["cases"].append(case)
         print(f"  done {name}", file=sys.stderr, flush=True)
+    if args.transposed:
+        results["transposed"] = []
+        for name, spec in TRANSPOSED_CASES.items():
+            results["transposed"].append(run_transposed_case(name, spec, jnp.dtype(args.dtype), args.runs, args.seed))
+            print(f"  done {name}", file=sys.stderr, flush=True)
     results["loadavg_end"] = os.getloadavg()
     return results
 
@@ -243,8 +305,8 @@ def markdown(results: dict) -> str:
         f"load average {results['loadavg_start'][0]:.1f} -> {results['loadavg_end'][0]:.1f}",
         "",
         "| case | N H W | Cin->Cout | k | s | xla wgrad ms (GF/s) | fast wgrad ms (GF/s) | "
-        "wgrad speedup | xla step ms | fast step ms | step speedup | max rel diff |",
-        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "wgrad speedup | xla step ms | fast step ms | step speedup | max rel diff | auto |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for c in results["cases"]:
         s = c["shape"]
@@ -255,8 +317,24 @@ def markdown(results: dict) -> str:
             f"{c['fast_wgrad']['median_ms']:.1f} ({c['fast_wgrad']['gflops']:.0f}) | "
             f"{c['wgrad_speedup']:.2f}x | {c['xla_step']['median_ms']:.1f} | "
             f"{c['fast_step']['median_ms']:.1f} | {c['step_speedup']:.2f}x | "
-            f"{c['wgrad_max_rel_diff']:.1e} |"
+            f"{c['wgrad_max_rel_diff']:.1e} | {c.get('auto', '-')} |"
         )
+    if results.get("transposed"):
+        lines += [
+            "",
+            "Transposed convolutions (3x3, stride 2): input and kernel gradients, the kernel "
+            "gradient as XLA's or blocked",
+            "",
+            "| case | N H W | Cin->Cout | xla ms | blocked ms | speedup | max rel diff | auto |",
+            "|---|---|---|---:|---:|---:|---:|---|",
+        ]
+        for c in results["transposed"]:
+            s = c["shape"]
+            lines.append(
+                f"| {c['name']} | {s['batch']} {s['height']} {s['width']} | {s['c_in']}->{s['c_out']} | "
+                f"{c['xla_ms']:.2f} | {c['blocked_ms']:.2f} | {c['speedup']:.2f}x | "
+                f"{c['wgrad_max_rel_diff']:.1e} | {c['auto']} |"
+            )
     if results.get("torch"):
         t = results["torch"]
         lines += [
@@ -287,6 +365,8 @@ def main(argv=None) -> None:
                         help="override conv_vjp._CHUNK_BYTES (size of one im2col block)")
     parser.add_argument("--torch", action="store_true",
                         help="also time PyTorch's forward, input and kernel gradients of the same convolutions")
+    parser.add_argument("--transposed", action="store_true",
+                        help="also time the transposed convolutions' kernel gradients (TRANSPOSED_CASES)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     args = parser.parse_args(argv)

@@ -46,7 +46,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.model.use_scan = False
     c.model.dtype = "float32"  # bfloat16: mixed precision (float32 params)
     c.model.param_dtype = "float32"
-    c.model.conv_impl = "xla"  # "fast_wgrad": faster weight gradients on XLA:CPU (same numbers)
+    c.model.conv_impl = "auto"  # weight gradients per layer and backend; "xla" | "fast_wgrad" force one
 
     c.loss = ml_collections.ConfigDict()
     c.loss.reduction = "valid"  # paper: mean over valid pixels; released: "all"

@@ -27,3 +27,19 @@ def test_without_torch_only_our_four_functions_run():
     case = cwg.run_case("t", (1, 8, 8, 2, 2, 3, 1), jnp.float32, runs=1)
     assert "torch_fwd" not in case and "torch_over_fast" not in case
     assert all(key in case for key in cwg.FUNCTIONS)
+
+
+def test_transposed_case_times_two_forms_of_the_same_kernel_gradient():
+    case = cwg.run_transposed_case("t", (1, 4, 6, 3, 2), jnp.float32, runs=1)
+    assert case["wgrad_max_rel_diff"] < 1e-5
+    assert case["xla_ms"] > 0 and case["blocked_ms"] > 0
+    assert case["speedup"] == pytest.approx(case["xla_ms"] / case["blocked_ms"])
+    assert case["auto"] == "blocked"  # the CPU's choice
+
+
+def test_the_table_names_the_form_auto_picks():
+    case = cwg.run_case("t", (1, 8, 8, 2, 2, 3, 1), jnp.float32, runs=1)
+    assert case["auto"] == "xla" and case["macs"] == 8 * 8 * 9 * 2 * 2
+    table = cwg.markdown({"dtype": "float32", "platform": "cpu", "device": "cpu", "jax": "x", "runs": 1,
+                          "loadavg_start": (0, 0, 0), "loadavg_end": (0, 0, 0), "cases": [case]})
+    assert table.splitlines()[-1].endswith("| xla |")

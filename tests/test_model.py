@@ -22,6 +22,7 @@ from ldc_jax.models.functional import abstract_model
 from ldc_jax.models.fusion import IAICDFusion, IlluminationGates, PositionAttention
 from ldc_jax.models.ldcnet import PRESETS, LDCNet, LDCNetConfig, count_params, preset
 from ldc_jax.models.summary import TOTAL, format_table, param_table
+from ldc_jax.ops import conv_select
 from tests.reference_ops import assert_trees_close
 
 OFFICIAL_PARAMS_BC16 = 22_917_190
@@ -295,11 +296,16 @@ def test_scan_and_unrolled_stages_agree_in_train_mode():
         assert np.all(v != (0.0 if k[-1] == "mean" else 1.0)), k
 
 
-def test_fast_weight_gradient_convs_give_the_same_loss_and_gradients():
-    """``conv_impl="fast_wgrad"`` changes how weight gradients are computed, not what they are."""
-    plain = build(preset("official", bc=2), seed=5)
-    fast = build(preset("official", bc=2, conv_impl="fast_wgrad"), seed=5)
-    assert {m.conv_impl for _, m in nnx.iter_modules(fast) if isinstance(m, layers.Conv)} == {"fast_wgrad"}
+@pytest.mark.parametrize("impl", ["fast_wgrad", "auto"])
+def test_fast_weight_gradient_convs_give_the_same_loss_and_gradients(impl, monkeypatch):
+    """``conv_impl="fast_wgrad"`` / ``"auto"`` change how weight gradients are computed, not
+    what they are. For ``"auto"`` the size thresholds are lowered so that this small model
+    mixes both forms (``tests/test_conv_select.py`` checks which layers get which)."""
+    monkeypatch.setattr(conv_select, "LARGE_MACS", 2e6)
+    monkeypatch.setattr(conv_select, "SMALL_MACS", 2e6)
+    plain = build(preset("official", bc=2, conv_impl="xla"), seed=5)
+    fast = build(preset("official", bc=2, conv_impl=impl), seed=5)
+    assert {m.conv_impl for _, m in nnx.iter_modules(fast) if isinstance(m, layers.Conv)} == {impl}
     plain.train()
     fast.train()
     rgb, gray, sparse, gt = make_inputs(2, 32, 48, seed=6)

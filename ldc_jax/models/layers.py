@@ -19,10 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from ldc_jax import ops
 from ldc_jax.ops.batch_norm import batch_count, batch_norm_train
 from ldc_jax.ops.conv_fast import conv_transpose2d_fast_wgrad
-from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad
+from ldc_jax.ops.conv_select import conv_function, select_transpose_wgrad
 
 Dtype = Any
 
@@ -94,12 +93,14 @@ class Conv(nnx.Module):
         self.stride = stride
         self.padding = kernel_size // 2 if padding is None else padding
         self.dtype = dtype
-        self.conv_impl = "xla"  # or "fast_wgrad" (LDCNetConfig.conv_impl sets it on every Conv)
+        # "auto" (per layer and backend: ops.conv_select), "xla" or "fast_wgrad";
+        # LDCNetConfig.conv_impl sets it on every Conv.
+        self.conv_impl = "auto"
 
     @property
     def conv_op(self):
         """The convolution function ``conv_impl`` names (same value, its own weight gradient)."""
-        return ops.conv2d if self.conv_impl == "xla" else conv2d_fast_wgrad
+        return conv_function(self.conv_impl)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         dtype = self.dtype or x.dtype
@@ -129,7 +130,7 @@ class ConvTranspose(nnx.Module):
         self.kernel = nnx.Param(torch_default_init(rngs.params(), shape, param_dtype))
         self.stride, self.padding, self.output_padding = stride, padding, output_padding
         self.dtype = dtype
-        self.conv_impl = "xla"  # "fast_wgrad": blocked-matmul kernel gradient (LDCNetConfig.conv_impl)
+        self.conv_impl = "auto"  # kernel gradient: "fast_wgrad" blocked, "xla" XLA's, "auto" per backend
 
     def __call__(self, x: jax.Array) -> jax.Array:
         dtype = self.dtype or x.dtype
@@ -142,8 +143,13 @@ class ConvTranspose(nnx.Module):
             stride=self.stride,
             padding=self.padding,
             output_padding=self.output_padding,
-            wgrad="blocked" if self.conv_impl == "fast_wgrad" else "xla",
+            wgrad=self._wgrad(),
         )
+
+    def _wgrad(self) -> str:
+        if self.conv_impl == "auto":
+            return select_transpose_wgrad()
+        return "blocked" if self.conv_impl == "fast_wgrad" else "xla"
 
 
 class BatchNorm(nnx.Module):

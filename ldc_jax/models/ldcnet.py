@@ -21,6 +21,7 @@ from ldc_jax.models.enhancer import StagedEnhancer, ldcnet_enhancer
 from ldc_jax.models.fusion import AddFusion, GuideFusion, IAICDFusion
 from ldc_jax.models.layers import BasicBlock, Conv, ConvBN, DeconvBN, ResLayer
 from ldc_jax.models.remat import tied_remat_call
+from ldc_jax.ops.conv_select import CONV_IMPLS, ConvImpl
 
 Variant = Literal["official", "paper"]
 Enhancer = Literal["sci_ricd", "sci", "none"]
@@ -51,9 +52,11 @@ class LDCNetConfig:
         or ``"pad"`` (edge-pad, run, crop back).
       use_scan: run the enhancer stages under ``lax.scan`` instead of unrolled.
       dtype: compute dtype (``"float32"``, ``"bfloat16"``); param_dtype: storage.
-      conv_impl: the plain layers' convolution: ``"xla"`` (``ops.conv2d``) or
-        ``"fast_wgrad"`` (``ops.conv_vjp.conv2d_fast_wgrad``: the same numbers,
-        its weight gradient computed as blocked matrix products, faster on XLA:CPU).
+      conv_impl: how the layers' convolution weight gradients are computed (the same
+        numbers in every case): ``"auto"`` (default: per layer and backend,
+        ``ops.conv_select.select_conv_impl``; the blocked form for the large layers on
+        XLA:CPU), ``"xla"`` (``ops.conv2d``, XLA's own) or ``"fast_wgrad"``
+        (``ops.conv_vjp.conv2d_fast_wgrad`` everywhere: blocked matrix products).
     """
 
     variant: Variant = "official"
@@ -69,7 +72,7 @@ class LDCNetConfig:
     use_scan: bool = False
     dtype: str = "float32"
     param_dtype: str = "float32"
-    conv_impl: Literal["xla", "fast_wgrad"] = "xla"
+    conv_impl: ConvImpl = "auto"
 
     def __post_init__(self):
         if self.variant not in ("official", "paper"):
@@ -82,8 +85,8 @@ class LDCNetConfig:
             raise ValueError(f"first_stride must be 1 or 2, got {self.first_stride}")
         if self.size_policy not in ("error", "pad"):
             raise ValueError(f"size_policy must be 'error' or 'pad', got {self.size_policy!r}")
-        if self.conv_impl not in ("xla", "fast_wgrad"):
-            raise ValueError(f"conv_impl must be 'xla' or 'fast_wgrad', got {self.conv_impl!r}")
+        if self.conv_impl not in CONV_IMPLS:
+            raise ValueError(f"conv_impl must be one of {', '.join(CONV_IMPLS)}; got {self.conv_impl!r}")
         for name in ("dtype", "param_dtype"):
             if getattr(self, name) not in _DTYPES:
                 raise ValueError(f"{name} must be one of {sorted(_DTYPES)}, got {getattr(self, name)!r}")
@@ -241,8 +244,7 @@ class LDCNet(nnx.Module):
         self.dec1 = ConvBN(w1, 2 * bc, 3, use_bias=True, **kw)
         self.refine = BasicBlock(2 * bc, 2 * bc, final_relu=False, **kw)
         self.out_conv = Conv(2 * bc, 1, 3, use_bias=True, **kw)
-        if cfg.conv_impl != "xla":
-            self.set_attributes(conv_impl=cfg.conv_impl, raise_if_not_found=False)
+        self.set_attributes(conv_impl=cfg.conv_impl, raise_if_not_found=False)
         # Train-time switches (``train.remat`` / ``train.remat_impl`` /
         # ``train.remat_segments``, set by ``train_step.make_train_step``): False, or how
         # the encoder layers, decoder steps and fusions are recomputed in the backward

@@ -26,8 +26,8 @@ padded copy of x (plus a zero-padded copy of g when the blocks do not divide
 the output evenly) and one block of taps, about ``_CHUNK_BYTES``; XLA's own
 weight gradient also copies x and g (transposed). The speed-ups are measured
 by ``benchmarks/conv_weight_grad.py`` (``benchmarks/README.md``, "Convolution
-gradients"); they depend on the CPU, which is why ``conv_impl="xla"`` stays the
-default.
+gradients"); they depend on the layer's size, which is why the default,
+``conv_impl="auto"``, picks this form per layer (``ops.conv_select``).
 """
 
 from __future__ import annotations

@@ -89,7 +89,7 @@ def build(config: Any, *, mesh: jax.sharding.Mesh | None = None) -> Run:
 def initial_state(config: Any, run: Run) -> ts.TrainState:
     rep = sharding.replicated(run.mesh)
     if config.train.init_from:
-        model = model_checkpoint.load_model(config.train.init_from)
+        model = model_checkpoint.load_model(config.train.init_from, conv_impl=run.model_config.conv_impl)
         if getattr(model, "config", None) != run.model_config:
             raise ValueError(
                 f"train.init_from={config.train.init_from} holds {getattr(model, 'config', model)}, "
