@@ -38,15 +38,12 @@ class ImageFolderSource:
 class SyntheticNightImages:
     """The synthetic night renders (``rgb``) with their day renders (``day_rgb``) as references.
 
-    ``noise_scale`` multiplies the night camera's shot and read noise (1: the renderer's own)."""
+    ``noise_scale`` multiplies the night camera's shot and read noise (1: the renderer's own);
+    ``darkness`` dims the night's light by ``2 ** -darkness`` (``SyntheticNightConfig``)."""
 
-    def __init__(self, num: int, seed: int, split: str, height: int, width: int, noise_scale: float = 1.0):
-        cfg = synthetic.SyntheticNightConfig(height=height, width=width)
-        if noise_scale != 1.0:
-            if not noise_scale >= 0.0:
-                raise ValueError(f"noise_scale must be >= 0, got {noise_scale}")
-            cfg = dataclasses.replace(cfg, shot_noise=cfg.shot_noise * noise_scale,
-                                      read_noise=cfg.read_noise * noise_scale)
+    def __init__(self, num: int, seed: int, split: str, height: int, width: int, noise_scale: float = 1.0,
+                 darkness: float = 0.0):
+        cfg = synthetic.SyntheticNightConfig.night(height, width, darkness=darkness, noise_scale=noise_scale)
         self.source = synthetic.SyntheticNightSource(num, seed, split, cfg)
 
     def __len__(self) -> int:

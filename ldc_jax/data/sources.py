@@ -18,7 +18,9 @@ def make_source(data_cfg: Any, split: str, *, seed: int = 0) -> Source:
         raise ValueError(f"split must be 'train' or 'test', got {split!r}")
     name = data_cfg.name
     if name == "synthetic":
-        cfg = synthetic.SyntheticNightConfig(height=data_cfg.height, width=data_cfg.width)
+        cfg = synthetic.SyntheticNightConfig.night(data_cfg.height, data_cfg.width,
+                                                   darkness=data_cfg.get("darkness", 0.0),
+                                                   noise_scale=data_cfg.get("noise_scale", 1.0))
         seed = seed if data_cfg.seed < 0 else data_cfg.seed
         num = data_cfg.train_size if split == "train" else data_cfg.test_size
         return synthetic.SyntheticNightSource(num, seed, split, cfg)

@@ -87,7 +87,8 @@ def make_source(data_cfg: Any, split: str) -> Any:
     if data_cfg.name == "synthetic":
         num = data_cfg.train_size if split == "train" else data_cfg.test_size
         return SyntheticNightImages(num, data_cfg.seed, split, data_cfg.height, data_cfg.width,
-                                    noise_scale=data_cfg.get("noise_scale", 1.0))
+                                    noise_scale=data_cfg.get("noise_scale", 1.0),
+                                    darkness=data_cfg.get("darkness", 0.0))
     if data_cfg.name == "folder":
         root = data_cfg.root if split == "train" else (data_cfg.test_root or data_cfg.root)
         if not root:

@@ -39,6 +39,9 @@ def main(argv: list[str] | None = None) -> int:
     flags.DEFINE_integer("width", SyntheticNightConfig.width, "image width", flag_values=fv)
     flags.DEFINE_float("focal", None, "focal length in pixels (default: 440 at width 576, scaled with it)",
                        flag_values=fv)
+    flags.DEFINE_float("darkness", 0.0, "the night's light divided by 2**darkness (1-2: darker, noisier nights)",
+                       flag_values=fv)
+    flags.DEFINE_float("noise_scale", 1.0, "multiplies the night camera's shot and read noise", flag_values=fv)
     flags.DEFINE_integer("preview", 4, "samples in preview.png (0: none)", flag_values=fv)
     args = parse_command(PROG, "Write synthetic night street scenes. --task completion (default): the KITTI "
                          "depth-completion layout, DIR/<split>/{image,day,velodyne_raw,groundtruth}/<name>.png "
@@ -53,7 +56,8 @@ def main(argv: list[str] | None = None) -> int:
                            f"--{wanted}", 2)
     try:
         extra = {} if args.focal is None else {"focal": args.focal}
-        cfg = SyntheticNightConfig.for_size(args.height, args.width, **extra)
+        cfg = SyntheticNightConfig.night(args.height, args.width, darkness=args.darkness,
+                                         noise_scale=args.noise_scale, **extra)
         if args.task == "completion":
             root = write_dataset(args.out, args.num, args.split, args.seed, cfg, args.start,
                                  args.preview)

@@ -23,7 +23,13 @@ class SyntheticNightConfig:
     ``height / 2``. ``lidar_offset`` is the LiDAR origin in camera coordinates
     (x right, y down, z forward, m). ``empty`` renders the bare road (no
     sidewalks, buildings, cars, poles or trees): the analytic-depth check of
-    the tests.
+    the tests. ``darkness`` dims every light of the night rendering (lamps, headlights,
+    windows, sky glow, ambient) by ``2 ** -darkness`` before the camera's partial
+    auto-exposure, which wins back 70 % of it (in log): with exposure time up to the
+    renderer's unit exposure, beyond it with gain, so a night dark enough to need gain is
+    also a noisier one. 0 gives the default nights, 1-3 darker ones (CARLA-Night-DC is darker
+    than RobotCar-Night-DC). The random draws are the same at every darkness, so the layouts
+    and depths are too.
     """
 
     height: int = 320
@@ -48,10 +54,13 @@ class SyntheticNightConfig:
     read_noise: float = 0.004
     day_noise: float = 0.001
     empty: bool = False
+    darkness: float = 0.0
 
     def __post_init__(self):
         if self.height < 8 or self.width < 8:
             raise ValueError(f"image size {self.width}x{self.height} is too small (at least 8x8)")
+        if not -2.0 <= self.darkness <= 6.0:
+            raise ValueError(f"darkness must be within [-2, 6] (light divided by 2**darkness), got {self.darkness}")
         sw, sh = self.width / 576.0, self.height / 320.0
         derived = {"focal": 440.0 * sw, "beams": max(4, round(64 * sh)),
                    "azimuth_step_deg": 0.32 / sw, "gt_beams": max(8, round(128 * sh)),
@@ -72,6 +81,17 @@ class SyntheticNightConfig:
     def for_size(cls, height: int, width: int, **overrides) -> "SyntheticNightConfig":
         """The default camera and LiDAR at another image size (the same as the constructor)."""
         return cls(height=height, width=width, **overrides)
+
+    @classmethod
+    def night(cls, height: int, width: int, *, darkness: float = 0.0, noise_scale: float = 1.0,
+              **overrides) -> "SyntheticNightConfig":
+        """The default camera at ``height`` x ``width`` with the two night knobs of the configs
+        (``data.darkness``, ``data.noise_scale``): ``noise_scale`` multiplies the night
+        camera's shot and read noise (1: the renderer's own)."""
+        if not noise_scale >= 0.0:
+            raise ValueError(f"noise_scale must be >= 0, got {noise_scale}")
+        return cls(height=height, width=width, darkness=float(darkness),
+                   shot_noise=cls.shot_noise * noise_scale, read_noise=cls.read_noise * noise_scale, **overrides)
 
     @property
     def principal_point(self) -> tuple[float, float]:

@@ -260,6 +260,8 @@ def _shade(rng, cfg: SyntheticNightConfig, sc: _Scene, cam: _Rays, s, pid, face,
     sensor = cfg
     if warp is not None:
         rad, mat, sensor = warp.linear(rad), warp.nearest(mat), warp.cfg
+    if cfg.darkness:
+        rad *= f32(2.0 ** -cfg.darkness)
     # Partial auto-exposure: pull the mean brightness (sqrt of the clipped linear value, on a
     # subsample) 70 % of the way (in log) towards a dark target; more exposure means more gain,
     # hence more noise.
