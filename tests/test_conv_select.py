@@ -52,6 +52,12 @@ def test_other_backends_keep_their_own_gradients():
     assert select_transpose_wgrad(backend="cpu") == "blocked"
 
 
+def test_a_symbolic_batch_keeps_xla():
+    """``jax.export`` with a dynamic batch traces with a symbolic N: no size to compare."""
+    (b,) = jax.export.symbolic_shape("b")
+    assert select_conv_impl((b, 320, 640, 64), (3, 3, 64, 64), backend="cpu") == "xla"
+
+
 def test_conv_function_names_and_errors():
     assert conv_function("xla") is conv2d
     assert conv_function("auto") is conv2d_auto

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from typing import Literal
 
 import jax
+import numpy as np
 
 from ldc_jax.ops.conv import Padding, conv2d
 from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad
@@ -63,6 +64,8 @@ def select_conv_impl(
     """
     if (backend or jax.default_backend()) != "cpu":
         return "xla"
+    if not all(isinstance(d, (int, np.integer)) for d in (*x_shape[:3], *kernel_shape)):
+        return "xla"  # a symbolic size (jax.export's dynamic batch): nothing to compare; no gradient there
     kh, kw, cin = (int(d) for d in kernel_shape[:3])
     if kh * kw == 1 or cin < FEW_CHANNELS:
         return "xla"
