@@ -251,7 +251,7 @@ def run_transposed_case(name: str, spec, dtype, runs: int, seed: int = 0) -> dic
         "blocked_ms": timed["blocked"]["median_ms"],
         "speedup": timed["xla"]["median_ms"] / timed["blocked"]["median_ms"],
         "wgrad_max_rel_diff": max_rel_diff(outs["blocked"][1], outs["xla"][1]),
-        "auto": select_transpose_wgrad(),
+        "auto": select_transpose_wgrad(x.shape, kern.shape),
     }
 
 

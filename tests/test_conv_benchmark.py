@@ -34,7 +34,7 @@ def test_transposed_case_times_two_forms_of_the_same_kernel_gradient():
     assert case["wgrad_max_rel_diff"] < 1e-5
     assert case["xla_ms"] > 0 and case["blocked_ms"] > 0
     assert case["speedup"] == pytest.approx(case["xla_ms"] / case["blocked_ms"])
-    assert case["auto"] == "blocked"  # the CPU's choice
+    assert case["auto"] == "xla"  # 72 K multiply-adds: below the blocked form's threshold
 
 
 def test_the_table_names_the_form_auto_picks():

@@ -48,8 +48,17 @@ def test_the_rule_picks_the_measured_faster_form_on_the_cpu(x_shape, kernel, str
 def test_other_backends_keep_their_own_gradients():
     assert select_conv_impl((8, 320, 640, 64), (3, 3, 64, 64), backend="gpu") == "xla"
     assert select_conv_impl((8, 320, 640, 64), (3, 3, 64, 64), backend="tpu") == "xla"
-    assert select_transpose_wgrad(backend="gpu") == "xla"
-    assert select_transpose_wgrad(backend="cpu") == "blocked"
+    assert select_transpose_wgrad((1, 160, 320, 128), (3, 3, 128, 64), backend="gpu") == "xla"
+
+
+@pytest.mark.parametrize("x_shape, kernel, want", [
+    ((1, 160, 320, 128), (3, 3, 128, 64), "blocked"),  # full size, 3.8 G: 3.1x measured
+    ((4, 32, 64, 32), (3, 3, 32, 16), "blocked"),      # demo, 38 M: 1.9x
+    ((4, 8, 16, 64), (3, 3, 64, 64), "xla"),           # demo's smallest, 19 M: level
+    ((2, 4, 8, 16), (3, 3, 16, 16), "xla"),            # test-sized
+])
+def test_transposed_convolutions_by_size(x_shape, kernel, want):
+    assert select_transpose_wgrad(x_shape, kernel, backend="cpu") == want
 
 
 def test_a_symbolic_batch_keeps_xla():

@@ -143,12 +143,12 @@ class ConvTranspose(nnx.Module):
             stride=self.stride,
             padding=self.padding,
             output_padding=self.output_padding,
-            wgrad=self._wgrad(),
+            wgrad=self._wgrad(x.shape),
         )
 
-    def _wgrad(self) -> str:
+    def _wgrad(self, x_shape: tuple[int, ...]) -> str:
         if self.conv_impl == "auto":
-            return select_transpose_wgrad()
+            return select_transpose_wgrad(x_shape, self.kernel.shape)
         return "blocked" if self.conv_impl == "fast_wgrad" else "xla"
 
 

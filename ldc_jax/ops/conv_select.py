@@ -76,11 +76,23 @@ def select_conv_impl(
     return "xla"
 
 
-def select_transpose_wgrad(*, backend: str | None = None) -> str:
-    """``ConvTranspose``'s kernel gradient under ``"auto"``: ``"blocked"`` on the CPU (1.4-3x
-    faster at the decoder shapes measured from 4 x 16 x 32 x 64 to 1 x 160 x 320 x 128, level
-    at the smallest, 4 x 8 x 16 x 64), XLA's own (``"xla"``) elsewhere."""
-    return "blocked" if (backend or jax.default_backend()) == "cpu" else "xla"
+def select_transpose_wgrad(
+    x_shape: Sequence[int],
+    kernel_shape: Sequence[int],
+    *,
+    backend: str | None = None,
+) -> str:
+    """``ConvTranspose``'s kernel gradient under ``"auto"`` for (N, H, W, C_in) input
+    ``x_shape`` and (kh, kw, C_in, C_out) ``kernel_shape``: ``"blocked"`` on the CPU from
+    ``SMALL_MACS`` multiply-adds (``conv_macs`` of the input: each input pixel meets every
+    tap; 1.7-3x faster at the decoder shapes measured from 4 x 16 x 32 x 64 to
+    1 x 160 x 320 x 128), XLA's own (``"xla"``) below, where the two were level and XLA's
+    compiles faster, and on other backends."""
+    if (backend or jax.default_backend()) != "cpu":
+        return "xla"
+    if not all(isinstance(d, (int, np.integer)) for d in (*x_shape[:3], *kernel_shape)):
+        return "xla"
+    return "blocked" if conv_macs(x_shape, kernel_shape) >= SMALL_MACS else "xla"
 
 
 def conv2d_auto(
