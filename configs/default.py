@@ -21,7 +21,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.data.tfds_config = ""  # tfds: the config name given to ldc_jax.data.tfds_builder (default: synthetic)
     c.data.train_size = 2000  # synthetic: samples in the train split
     c.data.test_size = 100
-    c.data.darkness = 0.0  # synthetic: the night's light divided by 2**darkness (1-2: darker, noisier nights)
+    c.data.darkness = 0.0  # synthetic: light divided by 2**darkness (1-3: darker; noisier once gain is needed)
     c.data.noise_scale = 1.0  # synthetic: multiplies the night camera's shot and read noise
     c.data.height = 320  # synthetic render size
     c.data.width = 576

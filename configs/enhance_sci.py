@@ -25,7 +25,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.data.train_size, c.data.test_size = 400, 8
     c.data.height, c.data.width = 128, 224  # synthetic render size
     c.data.noise_scale = 1.0  # synthetic: times the night camera's shot and read noise
-    c.data.darkness = 0.0  # synthetic: the night's light divided by 2**darkness (1-2: darker, noisier nights)
+    c.data.darkness = 0.0  # synthetic: light divided by 2**darkness (1-3: darker; noisier once gain is needed)
     c.data.crop_height, c.data.crop_width = 96, 96  # 0, 0: whole images
     c.data.flip = True
     c.data.workers = 0  # grain worker processes (0: in the main process)

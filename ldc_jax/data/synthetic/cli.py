@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     flags.DEFINE_integer("width", SyntheticNightConfig.width, "image width", flag_values=fv)
     flags.DEFINE_float("focal", None, "focal length in pixels (default: 440 at width 576, scaled with it)",
                        flag_values=fv)
-    flags.DEFINE_float("darkness", 0.0, "the night's light divided by 2**darkness (1-2: darker, noisier nights)",
+    flags.DEFINE_float("darkness", 0.0, "light divided by 2**darkness (1-3: darker; noisier once gain is needed)",
                        flag_values=fv)
     flags.DEFINE_float("noise_scale", 1.0, "multiplies the night camera's shot and read noise", flag_values=fv)
     flags.DEFINE_integer("preview", 4, "samples in preview.png (0: none)", flag_values=fv)
