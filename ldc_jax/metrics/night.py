@@ -85,7 +85,7 @@ def night_statistics(image: ArrayLike, *, dark: float = 0.1, bright: float = 0.9
     stats["dark_noise"] = 255.0 * immerkaer_sigma(y, dark_flat_mask(y, dark))
 
     saturated = (y >= SATURATED).astype(np.uint8)
-    count, labels, blob_stats, _ = cv2.connectedComponentsWithStats(saturated, connectivity=8)
+    _, labels, blob_stats, _ = cv2.connectedComponentsWithStats(saturated, connectivity=8)
     lamps = blob_stats[1:, cv2.CC_STAT_AREA] >= MIN_LAMP_PIXELS
     stats["lamps_per_mpix"] = float(lamps.sum() / (h * w / 1e6))
     radius = max(1, round(GLARE_RADIUS * math.hypot(h, w)))

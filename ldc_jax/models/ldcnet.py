@@ -244,7 +244,8 @@ class LDCNet(nnx.Module):
         self.dec1 = ConvBN(w1, 2 * bc, 3, use_bias=True, **kw)
         self.refine = BasicBlock(2 * bc, 2 * bc, final_relu=False, **kw)
         self.out_conv = Conv(2 * bc, 1, 3, use_bias=True, **kw)
-        self.set_attributes(conv_impl=cfg.conv_impl, raise_if_not_found=False)
+        if cfg.conv_impl != "auto":  # the layers' own default
+            self.set_attributes(conv_impl=cfg.conv_impl, raise_if_not_found=False)
         # Train-time switches (``train.remat`` / ``train.remat_impl`` /
         # ``train.remat_segments``, set by ``train_step.make_train_step``): False, or how
         # the encoder layers, decoder steps and fusions are recomputed in the backward

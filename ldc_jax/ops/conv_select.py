@@ -18,7 +18,7 @@ from typing import Literal
 import jax
 import numpy as np
 
-from ldc_jax.ops.conv import Padding, conv2d
+from ldc_jax.ops.conv import Padding, _pair, conv2d
 from ldc_jax.ops.conv_vjp import conv2d_fast_wgrad
 
 ConvImpl = Literal["auto", "xla", "fast_wgrad"]
@@ -34,8 +34,12 @@ MIN_CHANNELS = 32
 FEW_CHANNELS = 8
 
 
-def _pair(v: int | Sequence[int]) -> tuple[int, int]:
-    return (int(v), int(v)) if isinstance(v, int) else (int(v[0]), int(v[1]))
+def _cpu_with_sizes(backend: str | None, *shapes: Sequence) -> bool:
+    """True on the CPU backend when every dimension is a concrete int (``jax.export``'s
+    dynamic batch is symbolic: nothing to compare, and no gradient is taken there)."""
+    if (backend or jax.default_backend()) != "cpu":
+        return False
+    return all(isinstance(d, (int, np.integer)) for shape in shapes for d in shape)
 
 
 def conv_macs(x_shape: Sequence[int], kernel_shape: Sequence[int], stride: int | Sequence[int] = 1) -> int:
@@ -43,7 +47,7 @@ def conv_macs(x_shape: Sequence[int], kernel_shape: Sequence[int], stride: int |
     size divided by the stride (rounded up): ``N * ceil(H/s) * ceil(W/s) * kh * kw * C_in * C_out``."""
     n, h, w = (int(d) for d in x_shape[:3])
     kh, kw, cin, cout = (int(d) for d in kernel_shape)
-    sh, sw = _pair(stride)
+    sh, sw = _pair(stride, "stride")
     return n * -(-h // sh) * -(-w // sw) * kh * kw * cin * cout
 
 
@@ -62,15 +66,13 @@ def select_conv_impl(
     where it was measured faster: at least ``LARGE_MACS`` forward multiply-adds, or at
     least ``SMALL_MACS`` with ``MIN_CHANNELS`` input channels or a stride above 1.
     """
-    if (backend or jax.default_backend()) != "cpu":
+    if not _cpu_with_sizes(backend, x_shape[:3], kernel_shape):
         return "xla"
-    if not all(isinstance(d, (int, np.integer)) for d in (*x_shape[:3], *kernel_shape)):
-        return "xla"  # a symbolic size (jax.export's dynamic batch): nothing to compare; no gradient there
     kh, kw, cin = (int(d) for d in kernel_shape[:3])
     if kh * kw == 1 or cin < FEW_CHANNELS:
         return "xla"
     macs = conv_macs(x_shape, kernel_shape, stride)
-    strided = max(_pair(stride)) > 1
+    strided = max(_pair(stride, "stride")) > 1
     if macs >= LARGE_MACS or (macs >= SMALL_MACS and (cin >= MIN_CHANNELS or strided)):
         return "fast_wgrad"
     return "xla"
@@ -88,9 +90,7 @@ def select_transpose_wgrad(
     tap; 1.7-3x faster at the decoder shapes measured from 4 x 16 x 32 x 64 to
     1 x 160 x 320 x 128), XLA's own (``"xla"``) below, where the two were level and XLA's
     compiles faster, and on other backends."""
-    if (backend or jax.default_backend()) != "cpu":
-        return "xla"
-    if not all(isinstance(d, (int, np.integer)) for d in (*x_shape[:3], *kernel_shape)):
+    if not _cpu_with_sizes(backend, x_shape[:3], kernel_shape):
         return "xla"
     return "blocked" if conv_macs(x_shape, kernel_shape) >= SMALL_MACS else "xla"
 
