@@ -176,6 +176,28 @@ def sci_loss(
     return {"fidelity": fid, "smoothness": smooth, "total": fidelity_weight * fid + smooth_weight * smooth}
 
 
+def sci_collapse_balance(
+    x: jax.Array, *, fidelity_weight: float, sigma: float = 10.0, ycbcr_mode: YCbCrMode = "true"
+) -> dict[str, jax.Array]:
+    """What SCI's loss ``fidelity_weight * L_f + L_s`` charges, on the images ``x``, for its two
+    extreme illuminations.
+
+    - ``follow``: the map equal to its input (m = x, the Retinex ideal the fidelity asks for),
+      whose fidelity is 0: ``L_s(x, x)``.
+    - ``collapse``: the map at the top of the estimator's clamp (m = 1 everywhere), whose
+      smoothness is 0: ``fidelity_weight * L_f(1, x)``.
+    - ``balance``: ``follow / collapse``. Above 1 the flat map costs less than one that follows
+      the light, and a model at the clamp's top gets no gradient back.
+
+    Args:
+      x: (N, H, W, C) stage inputs in [0, 1] (C = 1 or 3), e.g. the training crops.
+      fidelity_weight: SCI's 1.5; LDCNet's and STEPS's 0.5 (``alpha / beta``).
+    """
+    follow = sci_smoothness(x, x, sigma=sigma, ycbcr_mode=ycbcr_mode)
+    collapse = fidelity_weight * sci_fidelity(jnp.ones_like(x), x)
+    return {"follow": follow, "collapse": collapse, "balance": follow / collapse}
+
+
 def ldcnet_loss(
     outputs: dict,
     gt: jax.Array,

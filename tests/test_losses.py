@@ -303,3 +303,22 @@ def test_jit_and_grad_of_total_loss_at_tiny_model_size():
     want = -2.0 * (np.asarray(gt) - np.asarray(outputs["depth"])) * mask / mask.sum()
     np.testing.assert_allclose(np.asarray(grads["depth"]), want, rtol=1e-4, atol=1e-9)
     assert all(np.any(np.asarray(g)) for g in grads["stage_illuminations"] + grads["stage_inputs"])
+
+
+# --------------------------------------------------------------------------- the collapse balance
+def test_sci_collapse_balance_on_a_vertical_edge_by_hand():
+    # 8 x 8 grey RGB, columns 0-3 at 0.2 and 4-7 at 0.6. Only pairs across the edge differ:
+    # |dx| of a row's W - |dx| pairs, each 3 channels x 0.4 apart, for the 5 dy x 4 dx offsets
+    # with dx != 0. The guide differs there in Y only (Cb, Cr columns of SCI's matrix sum to 0).
+    x = np.full((1, 8, 8, 3), 0.2, np.float32)
+    x[:, :, 4:] = 0.6
+    w = np.exp(-(0.4 * (0.257 + 0.564 + 0.098)) ** 2 / 200.0)
+    follow = 5 * 2 * (1 / 7 + 2 / 6) * 1.2 * w
+    collapse = 1.5 * (0.8**2 + 0.4**2) / 2
+    got = {k: float(v) for k, v in losses.sci_collapse_balance(jnp.asarray(x), fidelity_weight=1.5).items()}
+    np.testing.assert_allclose(got["follow"], follow, rtol=1e-5)
+    np.testing.assert_allclose(got["collapse"], collapse, rtol=1e-6)
+    np.testing.assert_allclose(got["balance"], follow / collapse, rtol=1e-5)
+    # LDCNet's fidelity weight (alpha / beta = 0.5) makes the flat map three times cheaper.
+    ldc = losses.sci_collapse_balance(jnp.asarray(x), fidelity_weight=0.5)
+    np.testing.assert_allclose(float(ldc["balance"]), 3 * follow / collapse, rtol=1e-5)
