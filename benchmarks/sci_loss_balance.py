@@ -1,14 +1,18 @@
 """Which image sets make SCI's loss prefer the collapsed illumination? (issue #31)
 
     python benchmarks/sci_loss_balance.py [--fixtures ../shared/fixtures] [--crop 96] [--crops 64]
-        [--synthetic 128x224:1,128x224:0.02,384x672:1,384x672:0.02] [--num 16] [--shrink-to 240]
+        [--synthetic 128x224:1,128x224:0.02,...] [--num 16] [--shrink-to 240]
         [--folder DIR ...] [--seed 0] [--out benchmarks/results/sci_loss_balance.json]
 
 For each set, on ``--crops`` random ``--crop`` squares (SCI's training crops, drawn in turn
 from the set's images), ``ldc_jax.losses.sci_collapse_balance``: the smoothness of an
 illumination that equals its input (``follow``), the fidelity of the collapsed one at 1
 everywhere (``collapse``), and their ratio, for SCI's fidelity weight 1.5 and LDCNet's 0.5.
-A ratio above 1 says the flat map is the cheaper of the two extremes.
+A ratio above 1 says the flat map is the cheaper of the two extremes. Also how bright the
+crops' bright parts are (``crop p99``: the median over crops of a crop's 99th percentile, the
+brightest channel's), the illumination's floor, as the map is never below its input; and the share of
+pixel channels at 254/255 or above (``saturated``): there SCI's illumination,
+``clamp(x + sigmoid(.), 1e-4, 1)``, is 1 whatever the network computes.
 
 Sets: SCI's ten low-light test images (``fixtures/sci/input``), the same shrunk (area) so
 that the longer side is ``--shrink-to`` px, the two real night frames
@@ -39,6 +43,8 @@ from ldc_jax.data.images import SyntheticNightImages  # noqa: E402
 from ldc_jax.losses import sci_collapse_balance  # noqa: E402
 
 WEIGHTS = {"SCI (1.5)": 1.5, "LDCNet (0.5)": 0.5}
+# A channel this bright pins SCI's clamp(x + sigmoid(.), 1e-4, 1) at 1 whatever the network says.
+SATURATED = 254.0 / 255.0
 
 
 def random_crops(images: list[np.ndarray], count: int, size: int, seed: int) -> np.ndarray:
@@ -84,7 +90,9 @@ def parse_synthetic(spec: str) -> list[tuple[int, int, float, float]]:
 
 def balance_row(name: str, images: list[np.ndarray], args: argparse.Namespace) -> dict[str, Any]:
     crops = jnp.asarray(random_crops(images, args.crops, args.crop, args.seed))
-    row: dict[str, Any] = {"images": name, "n": len(images), "mean": float(crops.mean())}
+    top = jnp.quantile(crops.reshape(crops.shape[0], -1, 3), 0.99, axis=1).max(axis=-1)
+    row: dict[str, Any] = {"images": name, "n": len(images), "mean": float(crops.mean()),
+                           "crop_p99": float(jnp.median(top)), "saturated": float(jnp.mean(crops >= SATURATED))}
     for label, weight in WEIGHTS.items():
         row[label] = {k: float(v) for k, v in jax.jit(
             lambda x, w=weight: sci_collapse_balance(x, fidelity_weight=w))(crops).items()}
@@ -92,13 +100,13 @@ def balance_row(name: str, images: list[np.ndarray], args: argparse.Namespace) -
 
 
 def markdown(rows: list[dict[str, Any]]) -> str:
-    heads = ["images", "n", "mean", "follow: L_s(x, x)", "collapse: L_f(1, x)"]
+    heads = ["images", "n", "mean", "bright: crop p99", "saturated", "follow: L_s(x, x)", "collapse: L_f(1, x)"]
     heads += [f"balance, {label}" for label in WEIGHTS]
     lines = ["| " + " | ".join(heads) + " |", "|---|" + "---:|" * (len(heads) - 1)]
     for r in rows:
         first = r[next(iter(WEIGHTS))]
-        cells = [r["images"], str(r["n"]), f"{r['mean']:.3f}", f"{first['follow']:.3f}",
-                 f"{first['collapse'] / WEIGHTS[next(iter(WEIGHTS))]:.3f}"]
+        cells = [r["images"], str(r["n"]), f"{r['mean']:.3f}", f"{r['crop_p99']:.2f}", f"{100 * r['saturated']:.2f} %",
+                 f"{first['follow']:.3f}", f"{first['collapse'] / WEIGHTS[next(iter(WEIGHTS))]:.3f}"]
         cells += [f"{r[label]['balance']:.2f}" for label in WEIGHTS]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -109,7 +117,8 @@ def main() -> None:
     p.add_argument("--fixtures", type=Path, default=ROOT.parent / "shared" / "fixtures")
     p.add_argument("--crop", type=int, default=96, help="square crop, px (SCI's training crop in released_sci.py)")
     p.add_argument("--crops", type=int, default=64, help="crops per set")
-    p.add_argument("--synthetic", default="128x224:1,128x224:0.02,384x672:1,384x672:0.02",
+    p.add_argument("--synthetic", default="128x224:1,128x224:0.02,384x672:1,384x672:0.02,128x224:0.02:3,"
+                   "128x224:0.02:5",
                    help="HEIGHTxWIDTH:noise_scale[:darkness] settings, comma-separated")
     p.add_argument("--num", type=int, default=16, help="synthetic nights per setting")
     p.add_argument("--shrink-to", type=int, default=240, help="longer side of the shrunk SCI images, px")

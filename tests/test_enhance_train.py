@@ -168,10 +168,26 @@ def test_compare_table_and_figure(tmp_path):
     assert "psnr" not in results[real]["identity (input)"]
     # doubling a dark image spreads its histogram: one more bit of entropy, up to rounding
     assert results[real]["brighten"]["de"] > results[real]["identity (input)"]["de"] + 0.5
+    # the illumination's scores: a flat map at 0.5 doubles a dark image; a constant map has no rho
+    assert results[real]["brighten"]["gain"] == pytest.approx(2.0, rel=1e-6)
+    assert results[real]["brighten"]["spread"] == 1.0 and np.isnan(results[real]["brighten"]["rho"])
+    assert results[syn]["identity (input)"]["gain"] == pytest.approx(1.0)
     table = enhance_compare.markdown(results)
     assert "| identity (input) |" in table and "NIQE" in table and "| - | - |" in table
+    assert "| 2.000 | - | 1.000 |" in table  # brighten's gain, rho, spread on the folder
     png = enhance_compare.figure(methods, imgs / "dark.png", tmp_path / "fig.png")
     assert cv2.imread(str(png)) is not None
+
+
+def test_compare_renders_the_synthetic_nights_with_the_training_knobs():
+    plain = enhance_compare.datasets(2, (48, 80), [], seed=0)
+    dark = enhance_compare.datasets(2, (48, 80), [], seed=0, darkness=2.0, noise_scale=0.5)
+    (name_plain, items_plain), (name_dark, items_dark) = *plain.items(), *dark.items()
+    assert name_plain == "synthetic night/day (2, 48x80)"
+    assert name_dark == "synthetic night/day (2, 48x80, darkness 2, noise_scale 0.5)"
+    for a, b in zip(items_plain, items_dark):
+        assert b["rgb"].mean() < 0.9 * a["rgb"].mean()
+        np.testing.assert_array_equal(a["reference"], b["reference"])  # the same day scenes
 
 
 def test_noise_scale_scales_the_night_noise_only():

@@ -12,9 +12,15 @@ A method is ``identity`` (the input itself) or ``LABEL=WEIGHTS`` with WEIGHTS a
 released SCI state dict or a model directory of ``enhance train``. Data sets:
 ``--synthetic N`` night renders with their day renders as the full reference
 (PSNR and SSIM against the day image; NIQE and DE on the output), and each
-``--folder`` of real images without reference (NIQE and DE only). Every number
-is the mean over the images of the set, computed on the 8-bit outputs exactly
+``--folder`` of real images without reference (NIQE and DE only). The image
+scores are means over the set's images, computed on the 8-bit outputs exactly
 as ``enhance run`` writes them. NIQE: lower is better; DE, PSNR, SSIM: higher.
+Beside them, whether the illumination learned (``ldc_jax.metrics.illumination``,
+on the method's float output and map): the brightening gain, the map's rank
+correlation ρ with the blurred input luma (undefined, "-", for a constant map,
+left out of the mean) and its 95th / 5th percentile spread.
+``--synthetic-darkness`` and ``--synthetic-noise-scale`` render the synthetic
+nights as ``data.darkness`` and ``data.noise_scale`` do in training.
 
 Writes ``compare.md``, ``compare.json`` and, with ``--figure``, ``figure.png``
 (input and each method's output, with the illumination maps below).
@@ -37,10 +43,12 @@ from ldc_jax.data.image_io import DataError, read_rgb, to_float, to_uint8
 from ldc_jax.data.images import ImageFolderSource, SyntheticNightImages
 from ldc_jax.enhance.inference import enhance_image, load_weights
 from ldc_jax.metrics import image as iq
+from ldc_jax.metrics.illumination import illumination_metrics
 from ldc_jax.models.convert import ConversionError
 
 Enhancer = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
-COLUMNS: tuple[tuple[str, str], ...] = (("niqe", "NIQE ↓"), ("de", "DE ↑"), ("psnr", "PSNR ↑"), ("ssim", "SSIM ↑"))
+COLUMNS: tuple[tuple[str, str], ...] = (("niqe", "NIQE ↓"), ("de", "DE ↑"), ("psnr", "PSNR ↑"), ("ssim", "SSIM ↑"),
+                                        ("gain", "gain"), ("rho", "ρ"), ("spread", "spread"))
 
 
 def parse_method(spec: str) -> tuple[str, str | None]:
@@ -70,12 +78,15 @@ def image_scores(enhanced_u8: np.ndarray, reference_u8: np.ndarray | None) -> di
     return scores
 
 
-def datasets(synthetic: int, synthetic_size: tuple[int, int], folders: Sequence[str], seed: int) -> dict[str, list[dict]]:
+def datasets(synthetic: int, synthetic_size: tuple[int, int], folders: Sequence[str], seed: int, *,
+             darkness: float = 0.0, noise_scale: float = 1.0) -> dict[str, list[dict]]:
     """Name -> list of ``{"name", "rgb" float (H, W, 3) in [0, 1], "reference" uint8 or None}``."""
     out: dict[str, list[dict]] = {}
     if synthetic:
-        src = SyntheticNightImages(synthetic, seed, "test", *synthetic_size)
-        out[f"synthetic night/day ({synthetic}, {synthetic_size[0]}x{synthetic_size[1]})"] = [
+        src = SyntheticNightImages(synthetic, seed, "test", *synthetic_size, noise_scale=noise_scale, darkness=darkness)
+        knobs = (f", darkness {darkness:g}" if darkness else "") + (
+            f", noise_scale {noise_scale:g}" if noise_scale != 1.0 else "")
+        out[f"synthetic night/day ({synthetic}, {synthetic_size[0]}x{synthetic_size[1]}{knobs})"] = [
             {"name": ex["name"], "rgb": ex["rgb"], "reference": to_uint8(ex["day_rgb"])}
             for ex in (src[i] for i in range(len(src)))
         ]
@@ -87,6 +98,12 @@ def datasets(synthetic: int, synthetic_size: tuple[int, int], folders: Sequence[
     return out
 
 
+def _mean(values: list[float]) -> float:
+    """The mean of the defined values (a constant map's ρ is nan); nan if none is."""
+    defined = [v for v in values if np.isfinite(v)]
+    return float(np.mean(defined)) if defined else float("nan")
+
+
 def compare(methods: dict[str, Enhancer], sets: dict[str, list[dict]], *, log=print) -> dict[str, dict[str, dict]]:
     """``{set: {method: {metric: mean over images, "per_image": {...}}}}``."""
     results: dict[str, dict[str, dict]] = {}
@@ -96,10 +113,11 @@ def compare(methods: dict[str, Enhancer], sets: dict[str, list[dict]], *, log=pr
             t0 = time.perf_counter()
             per_image = {}
             for item in items:
-                _, enhanced = enhance(item["rgb"])
-                per_image[item["name"]] = image_scores(to_uint8(enhanced), item["reference"])
+                illumination, enhanced = enhance(item["rgb"])
+                per_image[item["name"]] = {**image_scores(to_uint8(enhanced), item["reference"]),
+                                           **illumination_metrics(item["rgb"], illumination, enhanced)}
             keys = per_image[next(iter(per_image))].keys()
-            means = {k: float(np.mean([s[k] for s in per_image.values()])) for k in keys}
+            means = {k: _mean([s[k] for s in per_image.values()]) for k in keys}
             results[set_name][label] = {**means, "per_image": per_image}
             log(f"{set_name} | {label}: " + ", ".join(f"{k} {v:.3f}" for k, v in means.items())
                 + f"  ({time.perf_counter() - t0:.1f} s)")
@@ -113,7 +131,7 @@ def markdown(results: dict[str, dict[str, dict]]) -> str:
         lines += [f"**{set_name}**", "", "| method | " + " | ".join(c for _, c in COLUMNS) + " |",
                   "|---|" + "---:|" * len(COLUMNS)]
         for label, r in rows.items():
-            cells = [f"{r[k]:.3f}" if k in r else "-" for k, _ in COLUMNS]
+            cells = [f"{r[k]:.3f}" if k in r and np.isfinite(r[k]) else "-" for k, _ in COLUMNS]
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
@@ -166,6 +184,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     flags.DEFINE_integer("synthetic", 0, "number of synthetic night/day test pairs", flag_values=fv, lower_bound=0)
     flags.DEFINE_string("synthetic-size", "320x576", "HxW of the synthetic renders", flag_values=fv)
     flags.DEFINE_integer("seed", 0, "synthetic scenes' seed", flag_values=fv)
+    flags.DEFINE_float("synthetic-darkness", 0.0, "the synthetic nights' data.darkness (light / 2**darkness)",
+                       flag_values=fv, lower_bound=-2.0, upper_bound=6.0)
+    flags.DEFINE_float("synthetic-noise-scale", 1.0, "the synthetic nights' data.noise_scale (times the camera noise)",
+                       flag_values=fv, lower_bound=0.0)
     flags.DEFINE_multi_string("folder", [], "folder of real images (no reference); repeat for several",
                               flag_values=fv)
     flags.DEFINE_string("figure", None, "an image to show every method's output and illumination on",
@@ -188,7 +210,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if label in methods:
                 raise DataError(f"two methods are labelled {label!r}")
             methods[label] = load_method(path)
-        sets = datasets(args.synthetic, hw, args.folder, args.seed)
+        sets = datasets(args.synthetic, hw, args.folder, args.seed, darkness=args.synthetic_darkness,
+                        noise_scale=args.synthetic_noise_scale)
         results = compare(methods, sets)
     except (DataError, ConversionError, FileNotFoundError) as e:
         return print_error(PROG, e, 1)
