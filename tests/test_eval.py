@@ -100,3 +100,29 @@ def test_evaluation_is_deterministic(tmp_path):
     second = eval_loop.evaluate(run.predict, state.params, state.batch_stats, source, out_dir=tmp_path / "b", **kw)
     assert first["per_image"] == second["per_image"] and len(first["per_image"]) == 4
     assert (tmp_path / "a" / "metrics.json").read_text() == (tmp_path / "b" / "metrics.json").read_text()
+
+
+def test_evaluation_scores_the_illumination_of_every_real_sample(tmp_path):
+    from ldc_jax.data.sources import make_source
+
+    config = tiny.get_config()
+    source = make_source(config.data, "test", seed=config.seed)  # 4 samples, batches of 3: one is padding
+    mesh = jax.sharding.Mesh(np.array(jax.devices()[:1]), ("data",))
+
+    def predict(params, batch_stats, batch):  # a flat map at 0.5: brightens 2x, below the clip
+        illumination = jnp.full(batch["gray"].shape, 0.5, jnp.float32)
+        return {"depth": batch["sparse"], "illumination": illumination,
+                "enhanced": jnp.clip(batch["rgb"] / illumination, 0.0, 1.0)}
+
+    result = eval_loop.evaluate(predict, {}, {}, source, batch_size=3, mesh=mesh, out_dir=tmp_path,
+                                num_panels=0, save_predictions=False, log=lambda s: None)
+    ill = result["illumination"]
+    weights = np.array([0.299, 0.587, 0.114])
+    gains = []
+    for i in range(len(source)):
+        rgb = source[i]["rgb"].astype(np.float64) / 255.0
+        gains.append(np.mean(np.clip(2 * rgb, 0, 1) @ weights) / np.mean(rgb @ weights))
+    assert ill["images"] == 4 and ill["rho_undefined"] == 4 and np.isnan(ill["rho"])
+    assert ill["gain"] == pytest.approx(np.mean(gains), rel=1e-5)
+    assert ill["spread"] == 1.0 and ill["map_mean"] == ill["map_p5"] == ill["map_p95"] == 0.5
+    assert "| brightening gain |" in (tmp_path / "metrics.md").read_text()

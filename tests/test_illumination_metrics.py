@@ -90,3 +90,20 @@ def test_illumination_metrics_of_the_identity_and_of_a_retinex_division():
     m = np.repeat(cv2.GaussianBlur(y, (0, 0), 0.02 * 24)[..., None], 3, axis=-1) + 0.1
     out = il.illumination_metrics(rgb, m, np.clip(rgb / m, 0, 1))
     assert out["gain"] > 1.5 and out["rho"] > 0.99 and out["spread"] > 1.0
+
+
+def test_mean_illumination_metrics_leaves_undefined_rho_out():
+    rows = [{"gain": 2.0, "rho": 0.5, "spread": 3.0}, {"gain": 1.0, "rho": math.nan, "spread": 1.0},
+            {"gain": 1.5, "rho": 0.9, "spread": 2.0}]
+    got = il.mean_illumination_metrics(rows)
+    assert got == {"gain": 1.5, "rho": pytest.approx(0.7), "spread": 2.0, "rho_undefined": 1, "images": 3}
+    assert il.mean_illumination_metrics([]) == {}
+    table = il.illumination_markdown(il.mean_illumination_metrics([{"gain": 1.0, "rho": math.nan, "spread": 1.0}]))
+    assert table.splitlines()[-1] == "| 1.000 | - | 1.000 |"
+    assert "ρ undefined for 1 constant maps" in table
+
+
+def test_map_percentiles_by_hand():
+    m = np.arange(101, dtype=np.float64).reshape(101, 1) / 100.0  # 0.00 .. 1.00
+    assert il.map_percentiles(m) == {"map_mean": pytest.approx(0.5), "map_p5": pytest.approx(0.05),
+                                     "map_p95": pytest.approx(0.95)}

@@ -24,6 +24,12 @@ from ldc_jax.data.pipeline import Source, eval_batches
 from ldc_jax.evaluate import panels
 from ldc_jax.evaluate.report import json_safe
 from ldc_jax.metrics.depth import DepthMetrics, format_markdown
+from ldc_jax.metrics.illumination import (
+    illumination_markdown,
+    illumination_metrics,
+    map_percentiles,
+    mean_illumination_metrics,
+)
 
 
 def make_predict(forward: Callable, *, flip_tta: bool) -> Callable:
@@ -39,6 +45,14 @@ def make_predict(forward: Callable, *, flip_tta: bool) -> Callable:
         return {k: out[k] for k in ("depth", "illumination", "enhanced")}
 
     return predict
+
+
+def markdown(result: dict) -> str:
+    """``format_markdown``'s depth tables, then the illumination's if the result has it."""
+    text = format_markdown(result)
+    if result.get("illumination"):
+        text += "\n\n" + illumination_markdown(result["illumination"]) + "\n"
+    return text
 
 
 def evaluate(
@@ -59,6 +73,9 @@ def evaluate(
 ) -> dict:
     """Metrics of ``predict`` over ``source`` (optionally writing files under ``out_dir``).
 
+    The result is ``DepthMetrics.result()``'s, plus ``illumination``: the enhancer's first-stage
+    map and enhanced image scored by ``ldc_jax.metrics.illumination`` (gain, rho, spread; the
+    map's mean and 5 / 95 % percentiles), means over the images.
     Writes ``metrics.json``, ``metrics.md``, ``pred/<name>.png`` (16-bit, metres x 256),
     ``pred_color/<name>.png`` and ``panels/<name>.png`` for the first ``num_panels`` samples.
     """
@@ -70,6 +87,7 @@ def evaluate(
     metrics = DepthMetrics(dark_threshold=dark_threshold, bright_threshold=bright_threshold)
     out_dir = Path(out_dir) if out_dir is not None else None
     written_panels = 0
+    illumination_rows: list[dict[str, float]] = []
     n_batches = math.ceil(len(source) / batch_size)
     start = first_done = time.perf_counter()
     for b, batch in enumerate(eval_batches(source, batch_size=batch_size)):
@@ -79,6 +97,10 @@ def evaluate(
         real = int(mask.sum())
         pred = np.maximum(out["depth"][:real], 0.0)
         metrics.add(pred, batch["gt"][:real], luma=batch["gray"][:real], name=names)
+        for i in range(real):
+            illumination_rows.append({
+                **illumination_metrics(batch["rgb"][i], out["illumination"][i], out["enhanced"][i]),
+                **map_percentiles(out["illumination"][i])})
         if out_dir is not None:
             for i, name in enumerate(names):
                 if save_predictions:
@@ -100,10 +122,12 @@ def evaluate(
             left = (now - first_done) / b * (n_batches - b - 1)  # from the batches after the compile
             log(f"eval: {b + 1}/{n_batches} batches, {now - start:.0f} s" + (f", about {left:.0f} s left" if left else ""))
     result = metrics.result()
+    if illumination_rows:
+        result["illumination"] = mean_illumination_metrics(illumination_rows)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "metrics.json").write_text(json.dumps(json_safe(result), indent=2))
-        (out_dir / "metrics.md").write_text(format_markdown(result))
+        (out_dir / "metrics.md").write_text(markdown(result))
     return result
 
 

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from ldc_jax.metrics.depth import format_markdown
+from ldc_jax.metrics.illumination import illumination_markdown
 
 
 def json_safe(x: Any) -> Any:
@@ -76,6 +77,8 @@ def write_report(out_dir: Path, *, title: str, results: dict[str, dict], main: s
     out_dir.mkdir(parents=True, exist_ok=True)
     parts = [f"# {title}", "", *notes, "", "## Comparison (per-image mean over the test split)", "",
              comparison_table(results), "", f"## {main}: all metrics", "", format_markdown(results[main])]
+    if results[main].get("illumination"):
+        parts += ["", illumination_markdown(results[main]["illumination"])]
     if metrics_jsonl is not None and loss_curve(metrics_jsonl, out_dir / "loss_curve.png"):
         parts += ["", "## Training loss", "", "![loss](loss_curve.png)"]
     if panels_dir is not None and panels_dir.exists():

@@ -124,12 +124,53 @@ def illumination_metrics(input_rgb: ArrayLike, illumination: ArrayLike, enhanced
     }
 
 
+def mean_illumination_metrics(rows: list[dict[str, float]]) -> dict[str, float]:
+    """Means over images of ``illumination_metrics`` rows (plus any other keys they share); a
+    key's nan values (rho of a constant map) are left out, and ``rho_undefined`` counts them."""
+    if not rows:
+        return {}
+    out: dict[str, float] = {}
+    for key in rows[0]:
+        values = np.asarray([r[key] for r in rows], np.float64)
+        defined = values[np.isfinite(values)]
+        out[key] = float(defined.mean()) if defined.size else float("nan")
+    out["rho_undefined"] = int(sum(not np.isfinite(r.get("rho", 0.0)) for r in rows))
+    out["images"] = len(rows)
+    return out
+
+
+def illumination_markdown(summary: dict[str, float]) -> str:
+    """A one-row Markdown table of ``mean_illumination_metrics`` (with the map's mean and
+    5 / 95 % percentiles when the rows had ``map_mean``, ``map_p5``, ``map_p95``)."""
+    cols = [("gain", "brightening gain"), ("rho", "ρ (map vs blurred luma)"), ("spread", "spread (p95 / p5)"),
+            ("map_mean", "map mean"), ("map_p5", "map p5"), ("map_p95", "map p95")]
+    cols = [(k, label) for k, label in cols if k in summary]
+    cells = [f"{summary[k]:.3f}" if np.isfinite(summary[k]) else "-" for k, _ in cols]
+    return "\n".join([
+        "### Illumination", "",
+        f"The enhancer's first-stage map on {summary['images']} images (means; "
+        f"ρ undefined for {summary['rho_undefined']} constant maps).", "",
+        "| " + " | ".join(label for _, label in cols) + " |", "|" + "---:|" * len(cols),
+        "| " + " | ".join(cells) + " |",
+    ])
+
+
+def map_percentiles(illumination: ArrayLike) -> dict[str, float]:
+    """``map_mean``, ``map_p5``, ``map_p95`` of an illumination map (every value counted)."""
+    m = np.asarray(illumination, dtype=np.float64)
+    p5, p95 = np.percentile(m, [5.0, 95.0])
+    return {"map_mean": float(m.mean()), "map_p5": float(p5), "map_p95": float(p95)}
+
+
 __all__ = [
     "brightening_gain",
+    "illumination_markdown",
     "illumination_metrics",
     "illumination_spread",
     "light_following",
     "luma",
+    "map_percentiles",
+    "mean_illumination_metrics",
     "rank_average",
     "spearman",
 ]
