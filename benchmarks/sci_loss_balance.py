@@ -1,4 +1,4 @@
-"""Which image sets make SCI's loss prefer the collapsed illumination? (issue #31)
+"""SCI's training crops set by set: brightness, bright parts, saturation, and what its loss charges (issue #31).
 
     python benchmarks/sci_loss_balance.py [--fixtures ../shared/fixtures] [--crop 96] [--crops 64]
         [--synthetic 128x224:1,128x224:0.02,...] [--num 16] [--shrink-to 240]

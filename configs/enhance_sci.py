@@ -24,8 +24,12 @@ def get_config() -> ml_collections.ConfigDict:
     c.data.seed = 0  # synthetic scenes
     c.data.train_size, c.data.test_size = 400, 8
     c.data.height, c.data.width = 128, 224  # synthetic render size
-    c.data.noise_scale = 1.0  # synthetic: times the night camera's shot and read noise
-    c.data.darkness = 0.0  # synthetic: light divided by 2**darkness (1-3: darker; noisier once gain is needed)
+    # Nights about as dark as the nuScenes night frame and nearly as clean (README, "Low-light
+    # enhancement": mean luma 0.144 against 0.148, 1.8 grey levels of dark noise against 1.0).
+    # On the renderer's own, brighter nights (darkness 0, noise_scale 1) SCI's loss collapses the
+    # illumination to 1, the released code's as ours.
+    c.data.noise_scale = 0.02  # synthetic: times the night camera's shot and read noise
+    c.data.darkness = 3.0  # synthetic: light divided by 2**darkness (1-3: darker; noisier once gain is needed)
     c.data.crop_height, c.data.crop_width = 96, 96  # 0, 0: whole images
     c.data.flip = True
     c.data.workers = 0  # grain worker processes (0: in the main process)

@@ -17,7 +17,7 @@ python -m ldc_jax.enhance compare \
   --method "SCI (released medium.pt)=$SHARED/fixtures/sci/medium.pt" \
   --method "SCI (ours)=$W/enhance_sci/model" \
   --method "SCI+RICD (ours)=$W/enhance_sci_ricd/model" \
-  --synthetic 24 \
+  --synthetic 24 --synthetic-darkness 3 --synthetic-noise-scale 0.02 \
   --folder "$SHARED/fixtures/night_rgb" --folder "$SHARED/fixtures/sci/input" \
   --figure "$SHARED/fixtures/night_rgb/robotcar_night_1418756721422679.png" \
   --out "$W/enhance_compare"
