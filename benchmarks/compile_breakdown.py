@@ -3,10 +3,11 @@
     python benchmarks/compile_breakdown.py [--config configs/demo.py] [--set KEY=VALUE ...]
         [--keep-dump DIR] [--out benchmarks/results/compile_breakdown.json]
 
-One fresh child process builds the config's train step (as ``train.py`` does), lowers it
-and compiles it with the persistent compilation cache off, XLA's compiler log on
-(``TF_CPP_VMODULE=cpu_compiler=2``) and its dump written to a temporary folder
-(``--xla_dump_to``, this step's module only). Reported:
+A fresh child process builds the config's train step (as ``train.py`` does), lowers it
+and compiles it with the persistent compilation cache off and XLA's compiler log on
+(``TF_CPP_VMODULE=cpu_compiler=2``); the times come from it. A second child does the same
+with XLA's dump written to a temporary folder (``--xla_dump_to``, this step's module only),
+for the kernels. Reported:
 
 - the step's size: StableHLO ops, and the kernels XLA:CPU emitted;
 - seconds in the child: tracing and lowering; the HLO passes (the log's own figure); the
@@ -146,18 +147,23 @@ def kernel_breakdown(dump: Path, module: str = "jit_train_step") -> dict[str, An
                       for p, b in size.most_common()]}
 
 
-def measure(config: str, overrides: list[str], dump: Path) -> dict[str, Any]:
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "TF_CPP_MIN_LOG_LEVEL": "0",
-           "TF_CPP_VMODULE": "cpu_compiler=2",
-           "XLA_FLAGS": " ".join(filter(None, [os.environ.get("XLA_FLAGS", ""), f"--xla_dump_to={dump}",
-                                               "--xla_dump_hlo_module_re=jit_train_step",
-                                               "--xla_dump_hlo_as_text"]))}
+def _child(config: str, overrides: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
     proc = subprocess.run([sys.executable, "-c", _CHILD.format(config=config, overrides=overrides)],
                           cwd=ROOT, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
         raise SystemExit(f"the compile child exited {proc.returncode}: {proc.stderr[-2000:]}")
-    result = json.loads(proc.stdout.strip().splitlines()[-1])
-    result.update(compile_phases(proc.stderr))
+    return proc
+
+
+def measure(config: str, overrides: list[str], dump: Path) -> dict[str, Any]:
+    """Two children: one timed with the compiler's log only, one writing the dump (which slows it)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "TF_CPP_MIN_LOG_LEVEL": "0", "TF_CPP_VMODULE": "cpu_compiler=2"}
+    timed = _child(config, overrides, env)
+    result = json.loads(timed.stdout.strip().splitlines()[-1])
+    result.update(compile_phases(timed.stderr))
+    flags = [os.environ.get("XLA_FLAGS", ""), f"--xla_dump_to={dump}", "--xla_dump_hlo_module_re=jit_train_step",
+             "--xla_dump_hlo_as_text"]
+    _child(config, overrides, {**env, "XLA_FLAGS": " ".join(filter(None, flags))})
     result.update(kernel_breakdown(dump))
     return result
 
