@@ -77,7 +77,7 @@ from ldc_jax.enhance import train as enhance_train  # noqa: E402
 from ldc_jax.enhance.compare import load_method  # noqa: E402
 from ldc_jax.enhance.inference import enhance_image  # noqa: E402
 from ldc_jax.enhance.train import make_source  # noqa: E402
-from ldc_jax.metrics.illumination import illumination_metrics  # noqa: E402
+from ldc_jax.metrics.illumination import illumination_metrics, mean_of_defined  # noqa: E402
 from ldc_jax.models import functional  # noqa: E402
 from ldc_jax.train import step as ts  # noqa: E402
 from ldc_jax.train.checkpoint import TrainCheckpointer  # noqa: E402
@@ -267,18 +267,15 @@ def evaluate(enhance: Any, sets: dict[str, list[dict[str, Any]]], keep: tuple[st
                 out["kept"][item["name"]] = (illu, enhanced)
         summary: dict[str, Any] = {}
         for k in METRICS:
-            vals = np.array([m[k] for m in per_image.values()], np.float64)
-            pooled[k] += list(vals)
-            finite = vals[np.isfinite(vals)]
-            summary[k] = float(finite.mean()) if finite.size else None
+            vals = [m[k] for m in per_image.values()]
+            pooled[k] += vals
+            summary[k] = _finite(mean_of_defined(vals))
         summary["rho_undefined"] = int(sum(not math.isfinite(m["rho"]) for m in per_image.values()))
         summary["per_image"] = {n: {k: _finite(v) for k, v in m.items()} for n, m in per_image.items()}
         out[set_name] = summary
     out["all"] = {}
     for k in METRICS:
-        vals = np.array(pooled[k])
-        finite = vals[np.isfinite(vals)]
-        out["all"][k] = float(finite.mean()) if finite.size else None
+        out["all"][k] = _finite(mean_of_defined(pooled[k]))
     return out
 
 

@@ -43,7 +43,7 @@ from ldc_jax.data.image_io import DataError, read_rgb, to_float, to_uint8
 from ldc_jax.data.images import ImageFolderSource, SyntheticNightImages
 from ldc_jax.enhance.inference import enhance_image, load_weights
 from ldc_jax.metrics import image as iq
-from ldc_jax.metrics.illumination import illumination_metrics
+from ldc_jax.metrics.illumination import illumination_metrics, mean_of_defined
 from ldc_jax.models.convert import ConversionError
 
 Enhancer = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -98,12 +98,6 @@ def datasets(synthetic: int, synthetic_size: tuple[int, int], folders: Sequence[
     return out
 
 
-def _mean(values: list[float]) -> float:
-    """The mean of the defined values (a constant map's ρ is nan); nan if none is."""
-    defined = [v for v in values if np.isfinite(v)]
-    return float(np.mean(defined)) if defined else float("nan")
-
-
 def compare(methods: dict[str, Enhancer], sets: dict[str, list[dict]], *, log=print) -> dict[str, dict[str, dict]]:
     """``{set: {method: {metric: mean over images, "per_image": {...}}}}``."""
     results: dict[str, dict[str, dict]] = {}
@@ -117,7 +111,7 @@ def compare(methods: dict[str, Enhancer], sets: dict[str, list[dict]], *, log=pr
                 per_image[item["name"]] = {**image_scores(to_uint8(enhanced), item["reference"]),
                                            **illumination_metrics(item["rgb"], illumination, enhanced)}
             keys = per_image[next(iter(per_image))].keys()
-            means = {k: _mean([s[k] for s in per_image.values()]) for k in keys}
+            means = {k: mean_of_defined([s[k] for s in per_image.values()]) for k in keys}
             results[set_name][label] = {**means, "per_image": per_image}
             log(f"{set_name} | {label}: " + ", ".join(f"{k} {v:.3f}" for k, v in means.items())
                 + f"  ({time.perf_counter() - t0:.1f} s)")

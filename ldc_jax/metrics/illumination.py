@@ -124,16 +124,19 @@ def illumination_metrics(input_rgb: ArrayLike, illumination: ArrayLike, enhanced
     }
 
 
+def mean_of_defined(values: ArrayLike) -> float:
+    """The mean of the finite values (a constant map's rho is nan); nan if none is."""
+    v = np.asarray(values, np.float64)
+    defined = v[np.isfinite(v)]
+    return float(defined.mean()) if defined.size else float("nan")
+
+
 def mean_illumination_metrics(rows: list[dict[str, float]]) -> dict[str, float]:
     """Means over images of ``illumination_metrics`` rows (plus any other keys they share); a
     key's nan values (rho of a constant map) are left out, and ``rho_undefined`` counts them."""
     if not rows:
         return {}
-    out: dict[str, float] = {}
-    for key in rows[0]:
-        values = np.asarray([r[key] for r in rows], np.float64)
-        defined = values[np.isfinite(values)]
-        out[key] = float(defined.mean()) if defined.size else float("nan")
+    out: dict[str, float] = {key: mean_of_defined([r[key] for r in rows]) for key in rows[0]}
     out["rho_undefined"] = int(sum(not np.isfinite(r.get("rho", 0.0)) for r in rows))
     out["images"] = len(rows)
     return out
@@ -171,6 +174,7 @@ __all__ = [
     "luma",
     "map_percentiles",
     "mean_illumination_metrics",
+    "mean_of_defined",
     "rank_average",
     "spearman",
 ]
