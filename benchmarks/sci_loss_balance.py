@@ -29,7 +29,6 @@ from pathlib import Path
 from typing import Any
 
 import cv2
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -91,12 +90,11 @@ def parse_synthetic(spec: str) -> list[tuple[int, int, float, float]]:
 def balance_row(name: str, images: list[np.ndarray], args: argparse.Namespace) -> dict[str, Any]:
     crops = jnp.asarray(random_crops(images, args.crops, args.crop, args.seed))
     top = jnp.quantile(crops.reshape(crops.shape[0], -1, 3), 0.99, axis=1).max(axis=-1)
-    row: dict[str, Any] = {"images": name, "n": len(images), "mean": float(crops.mean()),
-                           "crop_p99": float(jnp.median(top)), "saturated": float(jnp.mean(crops >= SATURATED))}
-    for label, weight in WEIGHTS.items():
-        row[label] = {k: float(v) for k, v in jax.jit(
-            lambda x, w=weight: sci_collapse_balance(x, fidelity_weight=w))(crops).items()}
-    return row
+    costs = sci_collapse_balance(crops, fidelity_weight=1.0)  # collapse = L_f(1, x) at weight 1
+    follow, fidelity_at_1 = float(costs["follow"]), float(costs["collapse"])
+    return {"images": name, "n": len(images), "mean": float(crops.mean()), "crop_p99": float(jnp.median(top)),
+            "saturated": float(jnp.mean(crops >= SATURATED)), "follow": follow, "fidelity_at_1": fidelity_at_1,
+            "balance": {label: follow / (w * fidelity_at_1) for label, w in WEIGHTS.items()}}
 
 
 def markdown(rows: list[dict[str, Any]]) -> str:
@@ -104,10 +102,9 @@ def markdown(rows: list[dict[str, Any]]) -> str:
     heads += [f"balance, {label}" for label in WEIGHTS]
     lines = ["| " + " | ".join(heads) + " |", "|---|" + "---:|" * (len(heads) - 1)]
     for r in rows:
-        first = r[next(iter(WEIGHTS))]
         cells = [r["images"], str(r["n"]), f"{r['mean']:.3f}", f"{r['crop_p99']:.2f}", f"{100 * r['saturated']:.2f} %",
-                 f"{first['follow']:.3f}", f"{first['collapse'] / WEIGHTS[next(iter(WEIGHTS))]:.3f}"]
-        cells += [f"{r[label]['balance']:.2f}" for label in WEIGHTS]
+                 f"{r['follow']:.3f}", f"{r['fidelity_at_1']:.3f}"]
+        cells += [f"{r['balance'][label]:.2f}" for label in WEIGHTS]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
