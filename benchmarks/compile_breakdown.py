@@ -45,7 +45,7 @@ if str(ROOT) not in sys.path:
 from benchmarks.common import cpu_description, cpu_words, git_head, write_results  # noqa: E402
 
 _CHILD = """
-import json, sys, time
+import json, time
 t0 = time.perf_counter()
 import jax
 jax.config.update("jax_enable_compilation_cache", False)
@@ -66,8 +66,6 @@ lowered = run.step.lower(state, batch, jax.random.key(0))
 t2 = time.perf_counter()
 text = lowered.as_text()
 ops = sum(1 for line in text.splitlines() if "= stablehlo." in line or "= func.call" in line)
-sys.stderr.flush()
-print("COMPILE-START", flush=True)
 lowered.compile()
 t3 = time.perf_counter()
 print(json.dumps({{"setup_s": t1 - t0, "trace_and_lower_s": t2 - t1, "compile_s": t3 - t2, "stablehlo_ops": ops}}))
@@ -138,7 +136,7 @@ def kernel_breakdown(dump: Path, module: str = "jit_train_step") -> dict[str, An
     for ll in dump.glob(f"{prefix}*ir-with-opt.ll"):
         kernel = ll.name[len(prefix):-len(".ir-with-opt.ll")]
         kernel = kernel.removeprefix("__compute_module_").removesuffix("_kernel_module")
-        part = _part(defs.get(kernel, "")) if kernel in defs else "not in the entry computation"
+        part = _part(defs[kernel]) if kernel in defs else "not in the entry computation"
         size[part] += ll.stat().st_size
         count[part] += 1
     total = sum(size.values())
