@@ -96,4 +96,5 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.max_samples = 0  # 0: the whole split
     c.eval.dark_threshold = 0.1
     c.eval.bright_threshold = 0.9
+    c.eval.illumination = True  # score the enhancer's map per image (NumPy: a blur and two rankings of H x W values)
     return c

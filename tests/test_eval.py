@@ -126,3 +126,6 @@ def test_evaluation_scores_the_illumination_of_every_real_sample(tmp_path):
     assert ill["gain"] == pytest.approx(np.mean(gains), rel=1e-5)
     assert ill["spread"] == 1.0 and ill["map_mean"] == ill["map_p5"] == ill["map_p95"] == 0.5
     assert "| brightening gain |" in (tmp_path / "metrics.md").read_text()
+    skipped = eval_loop.evaluate(predict, {}, {}, source, batch_size=3, mesh=mesh, num_panels=0,
+                                 illumination=False, log=lambda s: None)
+    assert "illumination" not in skipped and skipped["per_image"] == result["per_image"]

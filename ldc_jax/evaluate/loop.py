@@ -69,13 +69,15 @@ def evaluate(
     max_samples: int = 0,
     dark_threshold: float = 0.1,
     bright_threshold: float = 0.9,
+    illumination: bool = True,
     log: Callable[[str], None] = print,
 ) -> dict:
     """Metrics of ``predict`` over ``source`` (optionally writing files under ``out_dir``).
 
     The result is ``DepthMetrics.result()``'s, plus ``illumination``: the enhancer's first-stage
     map and enhanced image scored by ``ldc_jax.metrics.illumination`` (gain, rho, spread; the
-    map's mean and 5 / 95 % percentiles), means over the images.
+    map's mean and 5 / 95 % percentiles), means over the images; ``illumination=False`` skips
+    that per-image NumPy work (a blur and two rankings of H x W values).
     Writes ``metrics.json``, ``metrics.md``, ``pred/<name>.png`` (16-bit, metres x 256),
     ``pred_color/<name>.png`` and ``panels/<name>.png`` for the first ``num_panels`` samples.
     """
@@ -97,7 +99,7 @@ def evaluate(
         real = int(mask.sum())
         pred = np.maximum(out["depth"][:real], 0.0)
         metrics.add(pred, batch["gt"][:real], luma=batch["gray"][:real], name=names)
-        for i in range(real):
+        for i in range(real if illumination else 0):
             illumination_rows.append({
                 **illumination_metrics(batch["rgb"][i], out["illumination"][i], out["enhanced"][i]),
                 **map_percentiles(out["illumination"][i])})

@@ -49,7 +49,8 @@ def evaluate_checkpoint(config: Any, checkpoint_dir: str | Path, out_dir: str | 
     params, batch_stats = sharding.replicate(mesh, (params, batch_stats))
     predict = eval_loop.make_predict(functional.make_eval_forward(graphdef), flip_tta=config.eval.flip_tta)
     source = make_source(config.data, "test", seed=config.seed)
-    kw = dict(dark_threshold=config.eval.dark_threshold, bright_threshold=config.eval.bright_threshold)
+    kw = dict(dark_threshold=config.eval.dark_threshold, bright_threshold=config.eval.bright_threshold,
+              illumination=config.eval.get("illumination", True))
     name = f"LDCNet ({model.config.variant}, bc={model.config.bc}{', flip TTA' if config.eval.flip_tta else ''})"
     results = {name: eval_loop.evaluate(
         predict, params, batch_stats, source, batch_size=config.eval.batch_size, mesh=mesh,

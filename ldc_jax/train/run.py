@@ -183,7 +183,7 @@ def evaluate_state(config: Any, run: Run, state: ts.TrainState, out_dir: Path, l
         out_dir=out_dir if jax.process_index() == 0 else None,
         num_panels=config.eval.num_panels, max_samples=config.eval.max_samples,
         dark_threshold=config.eval.dark_threshold, bright_threshold=config.eval.bright_threshold,
-        log=log.info,
+        illumination=config.eval.get("illumination", True), log=log.info,
     )
     pm = result["per_image_mean"]
     log.info(f"eval ({len(source)} images): RMSE {pm['rmse']:.3f} m, MAE {pm['mae']:.3f} m")
