@@ -40,6 +40,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.model.fusion = ml_collections.config_dict.placeholder(str)
     c.model.ricd_kernels = (5, 3)
     c.model.stages = 3
+    # None: the enhancer's own output (released sigmoid(f + u) with RICD); "clamp": SCI's
+    c.model.illu_out = ml_collections.config_dict.placeholder(str)
     c.model.bc = 16
     c.model.first_stride = 1
     c.model.attention = True

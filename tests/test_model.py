@@ -439,6 +439,59 @@ def test_bfloat16_forward_returns_float32_depth():
     assert rel < 0.05, rel
 
 
+# --------------------------------------------------------------------------- the enhancer's output bound
+
+_SIGMOID_0, _SIGMOID_2 = 0.5, 1.0 / (1.0 + np.exp(-2.0))  # 0.880797...
+
+
+def _first_illumination(model: LDCNet, gray: np.ndarray) -> np.ndarray:
+    gray = jnp.asarray(gray, jnp.float32)
+    out = model(jnp.repeat(gray, 3, axis=-1), gray, jnp.zeros_like(gray))
+    return np.asarray(out["illumination"])
+
+
+def _set_final_features(model: LDCNet, bias: float) -> None:
+    """Force the enhancer's last features f = sigmoid(bias) everywhere: zero kernel, constant bias."""
+    conv = model.enhancer.enhance.final_out_conv
+    conv.kernel[...] = jnp.zeros_like(conv.kernel[...])
+    conv.bias[...] = jnp.full_like(conv.bias[...], bias)
+
+
+def test_released_enhancer_output_is_sigmoid_of_features_plus_image():
+    """With f forced to 0 or 1 the released map is sigmoid(x) or sigmoid(1 + x) of the grey
+    image x (hand values at x = 0 and 1: 0.5 and sigmoid(2), the two ends of its range);
+    SCI's "clamp" output is then the image itself, clamped at 1e-4."""
+    gray = np.linspace(0.0, 1.0, 16 * 32, dtype=np.float32).reshape(1, 16, 32, 1)
+    released = LDCNet(LDCNetConfig(bc=2), rngs=nnx.Rngs(0))
+    released.eval()
+    _set_final_features(released, -60.0)
+    np.testing.assert_allclose(_first_illumination(released, gray), 1.0 / (1.0 + np.exp(-gray)), atol=1e-6)
+    assert _first_illumination(released, gray)[0, 0, 0, 0] == pytest.approx(_SIGMOID_0, abs=1e-6)
+    _set_final_features(released, 60.0)
+    assert _first_illumination(released, gray)[0, -1, -1, 0] == pytest.approx(_SIGMOID_2, abs=1e-6)
+
+    clamp = LDCNet(LDCNetConfig(bc=2, illu_out="clamp"), rngs=nnx.Rngs(0))
+    clamp.eval()
+    _set_final_features(clamp, -60.0)
+    np.testing.assert_allclose(_first_illumination(clamp, gray), np.clip(gray, 1e-4, 1.0), atol=1e-6)
+
+
+@pytest.mark.parametrize("scale", [1.0, 30.0])
+def test_released_enhancer_illumination_stays_in_half_to_sigmoid_2(scale):
+    """Whatever the weights (here random, then 30x larger), the released first-stage map
+    lies in [sigmoid(0), sigmoid(2)]: at most 2x brightening, a 5-95 % spread under 1.77x."""
+    model = LDCNet(LDCNetConfig(bc=2), rngs=nnx.Rngs(3))
+    model.eval()
+    enhance = nnx.state(model.enhancer.enhance, nnx.Param)
+    rng = np.random.default_rng(1)
+    nnx.update(model.enhancer.enhance, jax.tree.map(
+        lambda p: jnp.asarray(scale * rng.standard_normal(p.shape), p.dtype), enhance))
+    gray = rng.uniform(size=(2, 32, 48, 1)).astype(np.float32) ** 3
+    m = _first_illumination(model, gray)
+    assert m.min() >= _SIGMOID_0 - 1e-6 and m.max() <= _SIGMOID_2 + 1e-6
+    assert np.percentile(m, 95) / np.percentile(m, 5) <= _SIGMOID_2 / _SIGMOID_0
+
+
 # --------------------------------------------------------------------------- config errors
 
 
@@ -461,6 +514,7 @@ def test_from_mapping_rejects_unknown_fields():
         (dict(first_stride=4), "first_stride"),
         (dict(size_policy="crop"), "size_policy"),
         (dict(dtype="int8"), "dtype"),
+        (dict(illu_out="exp"), "illu_out"),
     ],
 )
 def test_bad_config_values_raise(overrides, match):

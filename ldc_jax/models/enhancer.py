@@ -186,17 +186,20 @@ def ldcnet_enhancer(
     ricd_kernels: tuple[int, int] = (5, 3),
     ricd_form: RICDForm = "official",
     stages: int = 3,
+    illu_out: IlluOut | None = None,
     use_scan: bool = False,
     param_dtype=jnp.float32,
     rngs: nnx.Rngs,
 ) -> StagedEnhancer:
     """LDCNet's grey-image enhancer: released SCI+RICD, or SCI's own form for ablation (i);
-    ``ricd_form`` picks the RICD difference (``RICD``)."""
+    ``ricd_form`` picks the RICD difference (``RICD``); ``illu_out`` the output
+    (``EnhanceNetwork``; ``None``: ``"sigmoid"`` with RICD, as released, else ``"clamp"``)."""
     kw = dict(param_dtype=param_dtype, rngs=rngs)
     ricd = kind == "sci_ricd"
+    if illu_out is None:
+        illu_out = "sigmoid" if ricd else "clamp"
     enhance = EnhanceNetwork(
-        1, 1, 3, ricd=ricd, ricd_kernels=ricd_kernels, ricd_form=ricd_form,
-        illu_out="sigmoid" if ricd else "clamp", **kw
+        1, 1, 3, ricd=ricd, ricd_kernels=ricd_kernels, ricd_form=ricd_form, illu_out=illu_out, **kw
     )
     return StagedEnhancer(enhance, CalibrateNetwork(1, 1, 3, **kw), stages=stages, r_squash="sigmoid", use_scan=use_scan)
 

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from ldc_jax.models.enhancer import StagedEnhancer, ldcnet_enhancer
+from ldc_jax.models.enhancer import IlluOut, StagedEnhancer, ldcnet_enhancer
 from ldc_jax.models.fusion import AddFusion, GuideFusion, IAICDFusion
 from ldc_jax.models.layers import BasicBlock, Conv, ConvBN, DeconvBN, ResLayer
 from ldc_jax.models.remat import tied_remat_call
@@ -43,6 +43,14 @@ class LDCNetConfig:
         ``"guide"`` (GuideNet), ``"add"``.
       ricd_kernels: (k1, k2) of the RICD branch, k1 > k2, odd.
       stages: enhancer stages (the RICD recurrence).
+      illu_out: the enhancer's output ``m`` from its last features ``f`` in (0, 1) and
+        its stage input ``u``: ``None`` picks the enhancer's own (``"sigmoid"`` for
+        ``"sci_ricd"``, as released; ``"clamp"`` for ``"sci"``), or ``"sigmoid"``
+        (``sigmoid(f + u)``) or ``"clamp"`` (SCI's ``clamp(f + u, 1e-4, 1)``). On the
+        first stage ``u`` is the grey image in [0, 1], so ``"sigmoid"`` keeps the
+        illumination in (sigmoid(0), sigmoid(2)) = (0.5, 0.881): the enhanced image is
+        at most 2x brighter and the map's range spans at most 1.76x, whatever the
+        training. ``"clamp"`` lets it fall to the image itself (gain up to 1 / x).
       bc: base width; widths are 2, 4, 8, 16, 16, 16 x bc.
       first_stride: 1, or 2 for the paper's "halved" ablation (the depth is
         upsampled bilinearly back to the input size).
@@ -64,6 +72,7 @@ class LDCNetConfig:
     fusion: Fusion | None = None
     ricd_kernels: tuple[int, int] = (5, 3)
     stages: int = 3
+    illu_out: IlluOut | None = None
     bc: int = 16
     first_stride: int = 1
     attention: bool = True
@@ -79,6 +88,8 @@ class LDCNetConfig:
             raise ValueError(f"variant must be 'official' or 'paper', got {self.variant!r}")
         if self.enhancer not in ("sci_ricd", "sci", "none"):
             raise ValueError(f"enhancer must be 'sci_ricd', 'sci' or 'none', got {self.enhancer!r}")
+        if self.illu_out not in (None, "sigmoid", "clamp"):
+            raise ValueError(f"illu_out must be None, 'sigmoid' or 'clamp', got {self.illu_out!r}")
         if self.resolved_fusion not in ("iaicd", "iaicd_paper", "guide", "add"):
             raise ValueError(f"unknown fusion {self.fusion!r}")
         if self.first_stride not in (1, 2):
@@ -215,7 +226,7 @@ class LDCNet(nnx.Module):
         self.enhancer: StagedEnhancer | None = (
             ldcnet_enhancer(
                 cfg.enhancer, ricd_kernels=cfg.ricd_kernels, ricd_form=cfg.variant, stages=cfg.stages,
-                use_scan=cfg.use_scan, param_dtype=kw["param_dtype"], rngs=rngs,
+                illu_out=cfg.illu_out, use_scan=cfg.use_scan, param_dtype=kw["param_dtype"], rngs=rngs,
             )
             if cfg.enhancer != "none"
             else None
