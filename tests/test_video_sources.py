@@ -53,6 +53,19 @@ def test_synthetic_on_the_fly():
     assert day is None
 
 
+def test_synthetic_night_knobs_reach_the_clips():
+    """``data.darkness`` / ``data.noise_scale`` render darker nights of the same streets:
+    the same depth, the night frames dimmer; the day view is untouched."""
+    base, base_day = make_sequence_sources(_cfg(), "train")
+    dark, dark_day = make_sequence_sources(_cfg(darkness=3.0, noise_scale=0.02), "train")
+    assert dark.config == SyntheticNightConfig.night(H, W, darkness=3.0, noise_scale=0.02)
+    assert dark.config.read_noise == pytest.approx(0.004 * 0.02)
+    lit, night = base[1], dark[1]
+    np.testing.assert_array_equal(night["depth"], lit["depth"])
+    np.testing.assert_array_equal(dark_day[1]["frames"], base_day[1]["frames"])
+    assert night["frames"].mean() < 0.8 * lit["frames"].mean()
+
+
 @pytest.mark.parametrize("missing, field", [("synthetic-day", "day_package"),
                                             ("synthetic-night", "night_package")])
 def test_absent_subset_is_one_line_naming_folder_and_field(tmp_path, missing, field):

@@ -6,6 +6,7 @@ source that trains with it (STEPS's ``multiple_robotcar``, master night). Names:
 
 - ``synthetic``: clips rendered on the fly (``SyntheticClipSource``); the day set is
   other streets (seed + 1), as RobotCar's day and night sets are other drives.
+  ``darkness`` and ``noise_scale`` set the nights (``SyntheticNightConfig.night``).
 - ``synthetic_clips``: what ``python -m ldc_jax.data.synthetic --task estimation`` wrote
   under ``root`` (the RobotCar layout, packages ``synthetic-night`` and ``synthetic-day``,
   read at the size written).
@@ -56,6 +57,8 @@ def data_config() -> ml_collections.ConfigDict:
     c.train_size = 2000  # synthetic: clips in the train split
     c.test_size = 100
     c.seed = -1  # synthetic clips' seed; -1: the run's seed
+    c.darkness = 0.0  # synthetic: light divided by 2**darkness (1-3: darker; noisier once gain is needed)
+    c.noise_scale = 1.0  # synthetic: multiplies the night camera's shot and read noise
     c.flip = True
     c.colour_jitter = 0.0  # Monodepth2's jitter strength; STEPS: none
     c.num_scales = 5  # image pyramid levels in a batch (STEPS: scales 0-4)
@@ -92,7 +95,8 @@ def make_sequence_sources(data_cfg: Any, split: str, *, seed: int = 0
     ids = tuple(data_cfg.frame_ids) if split == "train" else (0,)
     root = Path(data_cfg.root) if data_cfg.root else None
     if name == "synthetic":
-        cfg = SyntheticNightConfig(height=data_cfg.height, width=data_cfg.width)
+        cfg = SyntheticNightConfig.night(data_cfg.height, data_cfg.width, darkness=data_cfg.darkness,
+                                         noise_scale=data_cfg.noise_scale)
         s = seed if data_cfg.seed < 0 else data_cfg.seed
         num = data_cfg.train_size if split == "train" else data_cfg.test_size
         night = SyntheticClipSource(num, s, split, ids, "night", cfg)
