@@ -23,6 +23,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.data.test_size = 100
     c.data.darkness = 0.0  # synthetic: light divided by 2**darkness (1-3: darker; noisier once gain is needed)
     c.data.noise_scale = 1.0  # synthetic: multiplies the night camera's shot and read noise
+    # synthetic: the share of LiDAR returns dropped in shadow (5x5-blurred luma < shadow_luma)
+    c.data.shadow_dropout = 0.0
+    c.data.shadow_luma = 0.1
     c.data.height = 320  # synthetic render size
     c.data.width = 576
     c.data.crop_height = 320  # training crop

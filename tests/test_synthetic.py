@@ -8,8 +8,10 @@ import warnings
 import numpy as np
 import pytest
 
+from configs import demo_hard
 from ldc_jax.data import synthetic as S
 from ldc_jax.data.image_io import DataError, check_example, gray_of, read_depth, read_rgb
+from ldc_jax.data.sources import make_source
 
 SMALL = S.SyntheticNightConfig.for_size(64, 96)
 FULL = S.SyntheticNightConfig()
@@ -166,3 +168,56 @@ def test_the_smallest_sizes_the_config_accepts_render(size):
         for i in range(6):
             ex = S.render(i, 0, "train", cfg)
             assert ex.rgb.shape == (*size, 3) and np.isfinite(ex.gt).all()
+
+
+def _shadow_by_hand(gray: np.ndarray, luma: float) -> np.ndarray:
+    """Pixels whose 5 x 5 mean luma, the border mirrored (edge pixel repeated), is below ``luma``."""
+    padded = np.pad(gray.astype(np.float64), 2, mode="symmetric")
+    h, w = gray.shape
+    mean = sum(padded[dv:dv + h, du:du + w] for dv in range(5) for du in range(5)) / 25.0
+    return mean < luma
+
+
+def test_shadow_dropout_removes_exactly_the_returns_in_shadow():
+    """The hard split: at shadow_dropout 1 every return in shadow goes and every other stays;
+    the image, the ground truth and the kept returns are those of the plain night; at 0.5 about
+    half of the shadowed returns go."""
+    plain_cfg = S.SyntheticNightConfig.night(64, 96, darkness=3.0, noise_scale=0.02)
+    hard_cfg = S.SyntheticNightConfig.night(64, 96, darkness=3.0, noise_scale=0.02, shadow_dropout=1.0)
+    half_cfg = S.SyntheticNightConfig.night(64, 96, darkness=3.0, noise_scale=0.02, shadow_dropout=0.5,
+                                            shadow_luma=0.2)
+    in_shadow = dropped_half = 0
+    for i in range(4):
+        plain, hard = S.generate(i, 1, "test", plain_cfg), S.generate(i, 1, "test", hard_cfg)
+        for key in ("rgb", "day_rgb", "gt"):
+            np.testing.assert_array_equal(hard[key], plain[key])
+        shadow = _shadow_by_hand(plain["gray"][..., 0], 0.1)
+        returns = plain["sparse"][..., 0] > 0
+        assert 0 < (returns & shadow).sum() < returns.sum()
+        np.testing.assert_array_equal(hard["sparse"][..., 0], np.where(shadow, 0, plain["sparse"][..., 0]))
+        half = S.generate(i, 1, "test", half_cfg)["sparse"][..., 0]
+        wide = _shadow_by_hand(plain["gray"][..., 0], 0.2)
+        np.testing.assert_array_equal(half[~wide], plain["sparse"][..., 0][~wide])
+        in_shadow += (returns & wide).sum()
+        dropped_half += (returns & wide & (half == 0)).sum()
+    share = dropped_half / in_shadow
+    assert abs(share - 0.5) < 4 * np.sqrt(0.25 / in_shadow), (share, in_shadow)
+    with pytest.raises(ValueError, match="shadow_dropout"):
+        S.SyntheticNightConfig(shadow_dropout=1.5)
+    with pytest.raises(ValueError, match="shadow_luma"):
+        S.SyntheticNightConfig(shadow_luma=0.0)
+
+
+def test_cli_and_config_name_the_hard_split(tmp_path):
+    data = demo_hard.get_config().data
+    source = make_source(data, "test", seed=0)
+    assert source.config == S.SyntheticNightConfig.night(data.height, data.width, darkness=3.0,
+                                                         noise_scale=0.02, shadow_dropout=1.0)
+    rc = S.main(["--out", str(tmp_path), "--num", "1", "--split", "test", "--seed", "2", "--height", "64",
+                 "--width", "96", "--darkness", "3", "--noise_scale", "0.02", "--shadow_dropout", "1",
+                 "--preview", "0"])
+    assert rc == 0
+    hard = S.generate(0, 2, "test", S.SyntheticNightConfig.night(64, 96, darkness=3.0, noise_scale=0.02,
+                                                                 shadow_dropout=1.0))
+    back = read_depth(tmp_path / "test" / "velodyne_raw" / f"{hard['name']}.png")
+    np.testing.assert_array_equal(back > 0, hard["sparse"] > 0)

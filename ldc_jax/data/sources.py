@@ -20,7 +20,9 @@ def make_source(data_cfg: Any, split: str, *, seed: int = 0) -> Source:
     if name == "synthetic":
         cfg = synthetic.SyntheticNightConfig.night(data_cfg.height, data_cfg.width,
                                                    darkness=data_cfg.get("darkness", 0.0),
-                                                   noise_scale=data_cfg.get("noise_scale", 1.0))
+                                                   noise_scale=data_cfg.get("noise_scale", 1.0),
+                                                   shadow_dropout=data_cfg.get("shadow_dropout", 0.0),
+                                                   shadow_luma=data_cfg.get("shadow_luma", 0.1))
         seed = seed if data_cfg.seed < 0 else data_cfg.seed
         num = data_cfg.train_size if split == "train" else data_cfg.test_size
         return synthetic.SyntheticNightSource(num, seed, split, cfg)

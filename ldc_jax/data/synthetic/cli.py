@@ -42,6 +42,9 @@ def main(argv: list[str] | None = None) -> int:
     flags.DEFINE_float("darkness", 0.0, "light divided by 2**darkness (1-3: darker; noisier once gain is needed)",
                        flag_values=fv)
     flags.DEFINE_float("noise_scale", 1.0, "multiplies the night camera's shot and read noise", flag_values=fv)
+    flags.DEFINE_float("shadow_dropout", 0.0, "share of LiDAR returns dropped where the night image is dark "
+                       "(--task completion; the hard split)", flag_values=fv)
+    flags.DEFINE_float("shadow_luma", 0.1, "the luma below which a pixel is in shadow", flag_values=fv)
     flags.DEFINE_integer("preview", 4, "samples in preview.png (0: none)", flag_values=fv)
     args = parse_command(PROG, "Write synthetic night street scenes. --task completion (default): the KITTI "
                          "depth-completion layout, DIR/<split>/{image,day,velodyne_raw,groundtruth}/<name>.png "
@@ -57,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         extra = {} if args.focal is None else {"focal": args.focal}
         cfg = SyntheticNightConfig.night(args.height, args.width, darkness=args.darkness,
-                                         noise_scale=args.noise_scale, **extra)
+                                         noise_scale=args.noise_scale, shadow_dropout=args.shadow_dropout,
+                                         shadow_luma=args.shadow_luma, **extra)
         if args.task == "completion":
             root = write_dataset(args.out, args.num, args.split, args.seed, cfg, args.start,
                                  args.preview)

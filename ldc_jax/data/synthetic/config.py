@@ -29,7 +29,11 @@ class SyntheticNightConfig:
     renderer's unit exposure, beyond it with gain, so a night dark enough to need gain is
     also a noisier one. 0 gives the default nights, 1-3 darker ones (CARLA-Night-DC is darker
     than RobotCar-Night-DC). The random draws are the same at every darkness, so the layouts
-    and depths are too.
+    and depths are too. ``shadow_dropout`` drops that share of the LiDAR returns whose pixel
+    lies in shadow in the night image (its luma, box-blurred over 5 x 5 pixels, below
+    ``shadow_luma``): dark surfaces return little light to a LiDAR too, and there the depth
+    cues are in the image alone, dim until it is enhanced (the hard split; 0: none). Its draws
+    come from a stream of their own, so the image and the other returns stay as they are.
     """
 
     height: int = 320
@@ -55,12 +59,18 @@ class SyntheticNightConfig:
     day_noise: float = 0.001
     empty: bool = False
     darkness: float = 0.0
+    shadow_dropout: float = 0.0
+    shadow_luma: float = 0.1
 
     def __post_init__(self):
         if self.height < 8 or self.width < 8:
             raise ValueError(f"image size {self.width}x{self.height} is too small (at least 8x8)")
         if not -2.0 <= self.darkness <= 6.0:
             raise ValueError(f"darkness must be within [-2, 6] (light divided by 2**darkness), got {self.darkness}")
+        if not 0.0 <= self.shadow_dropout <= 1.0:
+            raise ValueError(f"shadow_dropout must be within [0, 1], got {self.shadow_dropout}")
+        if not 0.0 < self.shadow_luma <= 1.0:
+            raise ValueError(f"shadow_luma must be within (0, 1], got {self.shadow_luma}")
         sw, sh = self.width / 576.0, self.height / 320.0
         derived = {"focal": 440.0 * sw, "beams": max(4, round(64 * sh)),
                    "azimuth_step_deg": 0.32 / sw, "gt_beams": max(8, round(128 * sh)),

@@ -14,10 +14,11 @@ from ldc_jax.data.image_io import DataError, gray_of
 from ldc_jax.data.synthetic.config import SyntheticNightConfig
 from ldc_jax.data.synthetic.raycast import _cast
 from ldc_jax.data.synthetic.scene import _layout
-from ldc_jax.data.synthetic.sensor import _camera_rays, _gt_mask, _lidar
+from ldc_jax.data.synthetic.sensor import _camera_rays, _drop_in_shadow, _gt_mask, _lidar
 from ldc_jax.data.synthetic.shading import _shade
 
 SPLIT_IDS = {"train": 0, "val": 1, "test": 2}
+_SHADOW_STREAM = 7
 
 
 @dataclass
@@ -67,6 +68,9 @@ def render(index: int, seed: int = 0, split: str = "train",
     gmask = mask[dv:dv + cfg.height, du:du + cfg.width] & valid
     gt = np.where(gmask, depth, np.float32(0)).astype(np.float32)
     rgb, day, mat, luv, _ = _shade(rng, cfg, sc, cam, s, pid, face)
+    if cfg.shadow_dropout > 0:
+        shadow_rng = np.random.default_rng([seed, _split_id(split), index, _SHADOW_STREAM])
+        sparse = _drop_in_shadow(shadow_rng, cfg, sparse, gray_of(rgb)[..., 0])
     return SyntheticSample(rgb=rgb, day_rgb=day, sparse=sparse[..., None], gt=gt[..., None],
                            depth=depth, material=mat, lights_uv=luv, name=sample_name(index, seed))
 

@@ -88,6 +88,15 @@ def _lidar(rng: np.random.Generator, cfg: SyntheticNightConfig, sc: _Scene) -> n
     return out.reshape(cfg.height, cfg.width)
 
 
+def _drop_in_shadow(rng: np.random.Generator, cfg: SyntheticNightConfig, sparse: np.ndarray,
+                    gray: np.ndarray) -> np.ndarray:
+    """``sparse`` (H, W) metres without ``cfg.shadow_dropout`` of its returns where ``gray``
+    (H, W) in [0, 1], box-blurred over 5 x 5, is below ``cfg.shadow_luma``."""
+    shadow = cv2.blur(gray.astype(np.float32), (5, 5), borderType=cv2.BORDER_REFLECT) < cfg.shadow_luma
+    drop = shadow & (sparse > 0) & (rng.random(sparse.shape) < cfg.shadow_dropout)
+    return np.where(drop, np.float32(0), sparse).astype(np.float32)
+
+
 @functools.lru_cache(maxsize=16)
 def _gt_mask(cfg: SyntheticNightConfig) -> tuple[np.ndarray, int]:
     """Pixels hit by the virtual GT beams from the camera centre, on a canvas with a margin."""
