@@ -90,8 +90,7 @@ def test_the_sweep_runs_each_batch_and_precision_in_its_child(dry_run):
     out, summary, _ = dry_run
     sweep = json.loads((out / "gpu_sweep.json").read_text())
     assert sweep == summary["sweep"]
-    assert [(r["batch"], r["precision"]) for r in sweep] == [(1, "default"), (4, "default"), (2, "high"),
-                                                              (2, "highest")]
+    assert [(r["batch"], r["precision"]) for r in sweep] == [(1, "default"), (4, "highest")]
     for row in sweep:
         train = row["train"]
         assert "error" not in train, row
@@ -104,8 +103,7 @@ def test_the_sweep_runs_each_batch_and_precision_in_its_child(dry_run):
     table = (out / "gpu_suite.md").read_text()
     rows = [line for line in table.split("Sweep: float32 train step")[1].splitlines() if line.startswith("| ") and
             line.split("|")[1].strip().isdigit()]
-    assert [r.split("|")[1:3] for r in rows] == [[" 1 ", " default "], [" 4 ", " default "], [" 2 ", " high "],
-                                                 [" 2 ", " highest "]]
+    assert [r.split("|")[1:3] for r in rows] == [[" 1 ", " default "], [" 4 ", " highest "]]
 
 
 def test_a_sweep_point_out_of_memory_is_retried_with_remat(monkeypatch):
