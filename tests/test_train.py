@@ -53,6 +53,19 @@ def test_one_step_smokerun_python(tmp_path):
     assert (report / "report.md").exists() and f"report: {report / 'report.md'}" in proc.stdout
 
 
+def test_norm_and_finite_by_hand():
+    """One reduction for the metric and the gate: sqrt(3^2 + 4^2 + 12^2) = 13; any NaN or
+    infinity, or a sum of squares past float32's range, is not finite; float16 leaves are
+    summed in float32 (300^2 overflows float16, not float32)."""
+    tree = {"a": jnp.array([3.0, 4.0]), "b": {"c": jnp.array([[12.0]])}}
+    norm, finite = jax.jit(ts.norm_and_finite)(tree)
+    assert float(norm) == pytest.approx(13.0) and bool(finite)
+    for bad in (jnp.nan, jnp.inf, -jnp.inf, 2e19):
+        assert not bool(ts.norm_and_finite({**tree, "d": jnp.array([1.0, bad])})[1]), bad
+    norm16, finite16 = ts.norm_and_finite({"h": jnp.array([300.0, 400.0], jnp.float16)})
+    assert float(norm16) == pytest.approx(500.0) and bool(finite16)
+
+
 def test_non_finite_updates_are_skipped_and_counted():
     config = tiny.get_config()
     run = build(config)

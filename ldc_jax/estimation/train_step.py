@@ -31,7 +31,7 @@ from flax import nnx, struct
 
 from ldc_jax.estimation import gan
 from ldc_jax.estimation.objective import frame_index, mono_objective, night_objective
-from ldc_jax.train.step import all_finite
+from ldc_jax.train.step import norm_and_finite
 
 Batch = dict[str, jax.Array]
 
@@ -116,11 +116,12 @@ def make_train_step(
 
         (loss, (terms, aux, new_stats)), grads = jax.value_and_grad(g_loss, has_aux=True)(
             state.params, state.batch_stats)
-        finite = jnp.isfinite(loss) & all_finite(grads)
+        grad_norm, grads_finite = norm_and_finite(grads)
+        finite = jnp.isfinite(loss) & grads_finite
         updates, new_opt = tx.update(grads, state.opt_state, state.params)
         new_params = optax.apply_updates(state.params, updates)
         metrics = {"loss": loss, **{k: v for k, v in terms.items() if k != "total"},
-                   "grad_norm": optax.tree.norm(grads)}
+                   "grad_norm": grad_norm}
         new_disc, new_disc_opt, new_pool = state.disc_params, state.disc_opt_state, state.pool
         if prior:
             day = nnx.merge(day_graphdef, state.day_params, state.day_batch_stats)
@@ -136,7 +137,7 @@ def make_train_step(
                 return gan.lsgan_loss(disc(real), True) + gan.lsgan_loss(disc(fake), False)
 
             d_value, d_grads = jax.value_and_grad(lambda p: loss_cfg.d_weight * d_loss(p))(state.disc_params)
-            finite = finite & jnp.isfinite(d_value) & all_finite(d_grads)
+            finite = finite & jnp.isfinite(d_value) & norm_and_finite(d_grads)[1]
             d_updates, new_disc_opt = disc_tx.update(d_grads, state.disc_opt_state, state.disc_params)
             new_disc = optax.apply_updates(state.disc_params, d_updates)
             metrics["d_loss"] = d_value / loss_cfg.d_weight

@@ -55,10 +55,17 @@ def create_train_state(params: Any, batch_stats: Any, tx: optax.GradientTransfor
     )
 
 
-def all_finite(tree: Any) -> jax.Array:
-    """True when every leaf of ``tree`` is finite everywhere (a scalar)."""
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]
-    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
+def norm_and_finite(tree: Any) -> tuple[jax.Array, jax.Array]:
+    """The global L2 norm of ``tree`` (in float32) and whether it is finite: two scalars from one
+    reduction, the gradient-norm metric and the gate of the update in one.
+
+    A NaN or an infinity in any leaf makes the norm non-finite, and so does a sum of squares
+    beyond float32's range (a norm above about 1.8e19), an update no step should take either.
+    A separate ``isfinite`` reduction per leaf would add some fifty kernels to the step that
+    XLA:CPU compiles (``benchmarks/compile_breakdown.py``).
+    """
+    norm = optax.tree.norm(jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), tree))
+    return norm, jnp.isfinite(norm)
 
 
 def make_train_step(
@@ -130,7 +137,8 @@ def make_train_step(
         if axis_name is not None:  # this device's shares -> the global loss and gradient
             grads, terms = jax.lax.psum((grads, terms), axis_name)
             loss = terms["total"]
-        finite = jnp.isfinite(loss) & all_finite(grads)
+        grad_norm, grads_finite = norm_and_finite(grads)
+        finite = jnp.isfinite(loss) & grads_finite
         updates, new_opt = tx.update(grads, state.opt_state, state.params)
         new_params = optax.apply_updates(state.params, updates)
         # lax.cond, not a per-leaf jnp.where: the select over ~300 leaves gated by one
@@ -151,7 +159,7 @@ def make_train_step(
         metrics = {
             "loss": terms["total"],
             **{k: v for k, v in terms.items() if k != "total"},
-            "grad_norm": optax.tree.norm(grads),
+            "grad_norm": grad_norm,
             "finite": finite.astype(jnp.float32),
         }
         if schedule is not None:
