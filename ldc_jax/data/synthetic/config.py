@@ -31,9 +31,10 @@ class SyntheticNightConfig:
     than RobotCar-Night-DC). The random draws are the same at every darkness, so the layouts
     and depths are too. ``shadow_dropout`` drops that share of the LiDAR returns whose pixel
     lies in shadow in the night image (its luma, box-blurred over 5 x 5 pixels, below
-    ``shadow_luma``): dark surfaces return little light to a LiDAR too, and there the depth
-    cues are in the image alone, dim until it is enhanced (the hard split; 0: none). Its draws
-    come from a stream of their own, so the image and the other returns stay as they are.
+    ``shadow_luma``), so that there the depth cues are in the image alone, dim until it is
+    enhanced (the hard split; 0: none). It is a test of the image branch, not a LiDAR model: a
+    real LiDAR sees as well in the dark. Its draws come from a stream of their own, so the
+    image and the other returns stay as they are.
     """
 
     height: int = 320
