@@ -1,7 +1,12 @@
-"""The train step under each ``model.conv_impl``, compiled in one process and timed interleaved.
+"""The train step under each ``model.conv_impl`` (and each ``train.compiler_options``), compiled in
+one process and timed interleaved.
 
     python benchmarks/conv_impl_step.py [--config configs/demo.py] [--set key=value ...]
-        [--impls auto,xla,fast_wgrad] [--runs 12] [--out benchmarks/results/conv_impl_demo.json]
+        [--impls auto,xla,fast_wgrad] [--compiler-options OPTIONS ...] [--runs 12]
+        [--out benchmarks/results/conv_impl_demo.json]
+
+``--compiler-options`` (repeatable) gives ``train.compiler_options`` values to compare; each
+``conv_impl`` is compiled under each of them (``default`` stands for the config's own value).
 
 Each setting's step (``train.run.build``, the config's batch and crop size, synthetic
 batches) is compiled cold (persistent cache off) and run once; then the steps are called
@@ -29,11 +34,15 @@ from benchmarks.train_step import load_config, set_value, synthetic_batch  # noq
 from ldc_jax.train.run import build, initial_state  # noqa: E402
 
 
-def compiled_step(config_path: str, overrides: list[str], impl: str) -> tuple[dict, callable]:
-    """Compile one setting's step; returns its compile time and a call that runs one step."""
+def compiled_step(config_path: str, overrides: list[str], impl: str,
+                  compiler_options: str | None = None) -> tuple[dict, callable]:
+    """Compile one setting's step (``compiler_options`` None: the config's); returns its compile
+    time and a call that runs one step."""
     config = load_config(config_path)
     for assignment in [*overrides, f"model.conv_impl={impl}"]:
         set_value(config, assignment)
+    if compiler_options is not None:
+        config.train.compiler_options = compiler_options
     run = build(config)
     state = initial_state(config, run)
     batch = synthetic_batch(run.mesh, config.train.batch_size, config.data.crop_height, config.data.crop_width, 0)
@@ -56,22 +65,29 @@ def main() -> None:
     p.add_argument("--config", default=str(ROOT / "configs" / "demo.py"))
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override (repeatable)")
     p.add_argument("--impls", default="auto,xla,fast_wgrad", help="comma-separated model.conv_impl values")
+    p.add_argument("--compiler-options", action="append", default=None, metavar="OPTIONS",
+                   help="a train.compiler_options value to compare (repeatable; 'default': the config's)")
     p.add_argument("--runs", type=int, default=12)
     p.add_argument("--out", type=Path, default=None)
     a = p.parse_args()
     jax.config.update("jax_enable_compilation_cache", False)
     impls = [i.strip() for i in a.impls.split(",") if i.strip()]
+    options = a.compiler_options or ["default"]
     infos, calls = {}, {}
     for impl in impls:
-        infos[impl], calls[impl] = compiled_step(a.config, a.set, impl)
-        print(f"[conv_impl_step] {impl}: compiled in {infos[impl]['compile_s']:.1f} s", file=sys.stderr, flush=True)
+        for opts in options:
+            name = impl if len(options) == 1 else f"{impl}, {opts or '(none)'}"
+            infos[name], calls[name] = compiled_step(a.config, a.set, impl, None if opts == "default" else opts)
+            print(f"[conv_impl_step] {name}: compiled in {infos[name]['compile_s']:.1f} s", file=sys.stderr,
+                  flush=True)
     timed = interleaved_medians(calls, a.runs)
-    rows = {impl: {**infos[impl], **timed[impl]} for impl in impls}
+    rows = {name: {**infos[name], **timed[name]} for name in infos}
     record = dict(args={**vars(a), "config": str(a.config), "out": str(a.out)}, **cpu_description(),
                   jax=jax.__version__, rows=rows)
     print(f"train step per conv_impl, {Path(a.config).name} {' '.join(a.set)}, {cpu_words(record)}, "
           f"median of {a.runs} interleaved calls\n")
-    print("| conv_impl | compile s | median ms | fastest ms | loss after the last step |")
+    print(f"| conv_impl{'' if len(options) == 1 else ', compiler options'} | compile s | median ms | fastest ms "
+          "| loss after the last step |")
     print("|---|---:|---:|---:|---:|")
     for impl, r in rows.items():
         print(f"| {impl} | {r['compile_s']:.1f} | {r['median_ms']:.1f} | {r['min_ms']:.1f} | {r['loss']:.4f} |")

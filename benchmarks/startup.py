@@ -12,9 +12,11 @@ twice, for comparison. "first step" is process start to the first line of
 process's wall time (training 1 step, then the evaluation of ``eval.max_samples``
 images, which compiles too).
 
-``--phases`` also splits a train step's start in two fresh processes (cold, then warm,
+``--phases`` also splits a train step's start in fresh processes (cold, then warm,
 sharing one cache directory) into imports, ``build``, ``initial_state``, the first
-batch, tracing and lowering, compiling (a cache hit when warm) and the first run.
+batch, tracing and lowering, compiling (a cache hit when warm) and the first run; a third
+process loads the compiled step from the step cache (``ldc_jax.train.step_cache``, what
+``train.py`` does), which skips tracing and lowering: its "compile" is the load.
 """
 
 from __future__ import annotations
@@ -96,6 +98,7 @@ from configs import {module} as cfg_module
 from ldc_jax import sharding
 from ldc_jax.data.pipeline import TrainAugment, train_dataset
 from ldc_jax.train.run import build, initial_state
+from ldc_jax.train.step_cache import StepCache
 marks = {{"imports": time.perf_counter()}}
 config = cfg_module.get_config()
 run = build(config); marks["build"] = time.perf_counter()
@@ -103,13 +106,22 @@ state = initial_state(config, run); jax.block_until_ready(state); marks["initial
 data = train_dataset(run.train_source, batch_size=config.train.batch_size,
                      augment=TrainAugment(config.data.crop_height, config.data.crop_width), seed=0)
 batch = sharding.global_batch(run.mesh, data[0]); marks["first_batch"] = time.perf_counter()
-lowered = run.step.lower(state, batch, jax.random.key(0)); marks["trace_and_lower"] = time.perf_counter()
-compiled = lowered.compile(); marks["compile"] = time.perf_counter()
-jax.block_until_ready(compiled(state, batch, jax.random.key(0))); marks["first_run"] = time.perf_counter()
+args = (state, batch, jax.random.key(0))
+steps = StepCache(sys.argv[1], "phases")
+if {from_step_cache}:
+    marks["trace_and_lower"] = time.perf_counter()  # skipped: the step comes from the step cache
+    compiled = steps.compile(run.step, *args); marks["compile"] = time.perf_counter()
+    assert steps.last_hit, "the step cache held no entry"
+else:
+    lowered = run.step.lower(*args); marks["trace_and_lower"] = time.perf_counter()
+    compiled = lowered.compile(); marks["compile"] = time.perf_counter()
+jax.block_until_ready(compiled(*args)); marks["first_run"] = time.perf_counter()
 prev, out = t0, {{}}
 for name, t in marks.items():
     out[name] = t - prev
     prev = t
+if not {from_step_cache}:
+    steps.compile(run.step, *args)  # fills the step cache for the next process (not timed)
 print(json.dumps(out))
 """
 
@@ -122,8 +134,9 @@ def measure_phases(config: str, tmp: Path) -> dict[str, dict[str, float]]:
     env = {**_env(tmp / "cache"), "JAX_COMPILATION_CACHE_DIR": str(tmp / "cache" / "jax"),
            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.5"}
     phases = {}
-    for label in ("cold", "warm"):
-        proc = subprocess.run([sys.executable, "-c", _PHASES.format(module=module)], cwd=ROOT, env=env,
+    for label in ("cold", "warm", "warm, step cache"):
+        script = _PHASES.format(module=module, from_step_cache=label == "warm, step cache")
+        proc = subprocess.run([sys.executable, "-c", script, str(tmp / "steps")], cwd=ROOT, env=env,
                               capture_output=True, text=True)
         if proc.returncode != 0:
             raise SystemExit(f"the phase run exited {proc.returncode}: {proc.stderr[-2000:]}")

@@ -10,6 +10,8 @@ the jitted forward and gradient functions are shared at module level.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -503,6 +505,18 @@ def test_from_mapping_rejects_unknown_fields():
     assert config.resolved_fusion == "iaicd_paper"
     with pytest.raises(ValueError, match="unknown LDCNet config fields"):
         abstract_model({"bc": 2, "widht": 3})
+
+
+def test_abstract_models_are_independent_copies_with_their_own_size_policy():
+    cfg = preset("official", bc=2)
+    padded = abstract_model(dataclasses.replace(cfg, size_policy="pad"))
+    built = nnx.eval_shape(lambda: LDCNet(dataclasses.replace(cfg, size_policy="pad"), rngs=nnx.Rngs(0)))
+    assert nnx.graphdef(padded) == nnx.graphdef(built)
+    assert padded.config.size_policy == "pad"
+    first = abstract_model(cfg)
+    first.eval()
+    assert first.config.size_policy == "error"
+    assert nnx.graphdef(abstract_model(cfg)) != nnx.graphdef(first)  # eval() on one copy left the next in train mode
 
 
 @pytest.mark.parametrize(

@@ -7,7 +7,9 @@ ablations; nothing here depends on an optimiser or a loss.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+import functools
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import jax
@@ -25,8 +27,20 @@ def split_model(model: nnx.Module, *, train: bool, axis_name: str | None = None)
     return nnx.split(model, nnx.Param, nnx.BatchStat)
 
 
-def abstract_model(cfg: LDCNetConfig) -> LDCNet:
-    """LDCNet with ``jax.ShapeDtypeStruct`` leaves: its structure, no memory."""
+def abstract_model(cfg: LDCNetConfig | Mapping[str, Any]) -> LDCNet:
+    """LDCNet with ``jax.ShapeDtypeStruct`` leaves: its structure, no memory. A fresh copy
+    each call (the caller may set its modes); the structure is traced once per config."""
+    if not isinstance(cfg, LDCNetConfig):
+        cfg = LDCNetConfig.from_mapping(cfg)
+    model = nnx.clone(_traced_structure(dataclasses.replace(cfg, size_policy="error")))
+    model.config = cfg  # size_policy is read by LDCNet.__call__ only, never by a layer
+    return model
+
+
+@functools.cache
+def _traced_structure(cfg: LDCNetConfig) -> LDCNet:
+    # Tracing the constructor takes about a second (NNX builds a message for every RNG
+    # counter it updates under a tracer); a clone takes a few milliseconds.
     return nnx.eval_shape(lambda: LDCNet(cfg, rngs=nnx.Rngs(0)))
 
 

@@ -22,15 +22,17 @@ import numpy as np
 from ldc_jax import sharding
 from ldc_jax.train.checkpoint import TrainCheckpointer
 from ldc_jax.train.host_memory import trim_host_heap
+from ldc_jax.train.step_cache import StepCache
 
 
 class TrainingStopped(RuntimeError):
     """Training gave up (e.g. too many consecutive non-finite updates)."""
 
 
-def compile_step(step_fn: Callable[..., Any], *args: Any) -> Callable[..., Any]:
-    """``step_fn`` compiled ahead of time for ``args`` (a jitted function's ``lower(...).compile()``),
-    then the compiler's freed scratch handed back to the OS (``host_memory.trim_host_heap``).
+def compile_step(step_fn: Callable[..., Any], *args: Any, cache: StepCache | None = None) -> Callable[..., Any]:
+    """``step_fn`` compiled ahead of time for ``args`` (a jitted function's ``lower(...).compile()``,
+    or loaded from ``cache`` when an earlier run compiled the same step), then the compiler's
+    freed scratch handed back to the OS (``host_memory.trim_host_heap``).
 
     Compiling inside the first call would leave that scratch in the process while the
     step's own buffers are allocated: at full size on a CPU 0.5-1.3 GiB more peak RSS
@@ -40,7 +42,7 @@ def compile_step(step_fn: Callable[..., Any], *args: Any) -> Callable[..., Any]:
     lower = getattr(step_fn, "lower", None)
     if lower is None:
         return step_fn
-    compiled = lower(*args).compile()
+    compiled = cache.compile(step_fn, *args) if cache is not None else lower(*args).compile()
     trim_host_heap()
     return compiled
 
@@ -110,6 +112,7 @@ def run_loop(
     train_cfg: Any,
     seed: int,
     on_eval: Callable[[Any, int], None] | None = None,
+    step_cache: StepCache | None = None,
 ) -> tuple[Any, int | None]:
     """Run ``step_fn`` from ``state.step`` to ``total_steps``. Returns ``(state, stopped_at)``.
 
@@ -120,7 +123,8 @@ def run_loop(
     ``max_consecutive_skips`` and ``debug_exit_after``. A checkpoint is written every
     ``checkpoint_every`` steps and at the end; on SIGTERM the loop saves and returns
     the step it stopped at; after ``max_consecutive_skips`` non-finite updates in a
-    row it raises ``TrainingStopped`` (the last good checkpoint stays).
+    row it raises ``TrainingStopped`` (the last good checkpoint stays). ``step_cache``
+    (``step_cache.StepCache``) keeps the compiled step on disk for the next run.
     """
     start = _count(state.step)
     stop: dict[str, Any] = {"signal": None}
@@ -135,7 +139,9 @@ def run_loop(
             batch = sharding.global_batch(mesh, next(data))
             step_rng = jax.random.fold_in(rng, done)
             if step is None:
-                step = compile_step(step_fn, state, batch, step_rng)
+                step = compile_step(step_fn, state, batch, step_rng, cache=step_cache)
+                if step_cache is not None and step_cache.last_hit:
+                    log.info(f"train step loaded from {step_cache.last_path}")
             state, metrics = step(state, batch, step_rng)
             images += train_cfg.batch_size
             done += 1

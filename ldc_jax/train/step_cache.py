@@ -1,0 +1,156 @@
+"""Compiled train steps kept on disk, so that a rerun skips tracing and lowering too.
+
+JAX's persistent compilation cache (``ldc_jax.compile_cache``) keys a program by its
+lowered HLO, so every rerun still traces and lowers the step before it can look the
+program up, which for LDCNet's step takes seconds. ``StepCache`` keys the compiled step
+by what determines that program instead, and stores the serialised executable
+(``jax.experimental.serialize_executable``):
+
+- ``context``: the caller's description of the step, the run's whole config as JSON;
+- the source of the ``ldc_jax`` package (a digest of every ``.py`` file in it);
+- the versions of jax, jaxlib, flax and optax; JAX's configuration flags (those about
+  caching aside); ``XLA_FLAGS`` and the other ``JAX_`` / ``XLA_`` environment variables;
+- the devices (platform, kind, count) and, on a CPU, the host CPU's model and
+  instruction-set flags, since XLA:CPU compiles for the host;
+- the shapes, dtypes, shardings and tree structure of the step's arguments.
+
+Anything else that changed the traced program would make a stale entry; nothing else
+in the package reads its environment. The files live in ``<JAX's cache directory>/
+ldc_jax_steps``, so the cache is on exactly when JAX's is (each command's
+``--nocompile_cache`` turns both off). An entry that fails to load is compiled again
+and replaced. Only single-process runs use it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import json
+import os
+import pickle
+import platform
+import tempfile
+from collections.abc import Callable
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import jax
+from jax.experimental import serialize_executable
+
+_PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+_VERSIONED = ("jax", "jaxlib", "flax", "optax")
+SUBDIRECTORY = "ldc_jax_steps"
+
+
+@cache
+def source_digest(root: Path = _PACKAGE_ROOT) -> str:
+    """SHA-256 over the relative paths and contents of every ``.py`` file under ``root``."""
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(b"\0")
+        h.update(path.read_bytes())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def _host_cpu() -> str:
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor() or platform.machine()
+    wanted = ("model name", "flags", "Features", "CPU part")
+    return "\n".join(sorted({line.strip() for line in lines if line.split(":")[0].strip() in wanted}))
+
+
+def environment() -> dict[str, Any]:
+    """Everything outside the step's arguments and context that shapes its compiled program."""
+    versions = {}
+    for name in _VERSIONED:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = None
+    devices = jax.devices()
+    flags = {k: repr(v) for k, v in sorted(jax.config.values.items()) if "cache" not in k}
+    env = {k: v for k, v in sorted(os.environ.items())
+           if k.startswith(("XLA_", "JAX_", "TF_CPP_", "LIBTPU", "NVIDIA_", "CUDA_"))
+           and "CACHE" not in k}
+    return {
+        "versions": versions,
+        "source": source_digest(),
+        "jax_config": flags,
+        "environ": env,
+        "devices": [devices[0].platform, getattr(devices[0], "device_kind", ""), len(devices),
+                    jax.process_count()],
+        "host_cpu": _host_cpu() if devices[0].platform == "cpu" else "",
+    }
+
+
+def describe_arguments(args: tuple) -> str:
+    """Tree structure, shapes, dtypes, weak types and shardings of ``args``, as text."""
+    leaves, treedef = jax.tree.flatten(args)
+
+    def one(x: Any) -> str:
+        aval = jax.typeof(x) if isinstance(x, jax.Array) else type(x).__name__
+        return f"{aval}|{getattr(x, 'sharding', None)}"
+
+    return json.dumps({"tree": str(treedef), "leaves": [one(x) for x in leaves]})
+
+
+class StepCache:
+    """``compile(step_fn, *args)``: ``step_fn`` (a jitted function) compiled for ``args``, from
+    disk when an earlier process compiled the same step. ``context`` names the step (the run's
+    config as JSON); ``directory`` holds one file per key."""
+
+    def __init__(self, directory: Path | str, context: str):
+        self.directory = Path(directory)
+        self.context = context
+        self.last_hit: bool | None = None  # whether the last ``compile`` loaded from disk
+        self.last_path: Path | None = None  # and the file it read or wrote
+
+    @classmethod
+    def for_jax_cache(cls, context: str) -> StepCache | None:
+        """A cache beside JAX's persistent compilation cache, or None when that is off or the run
+        spans several processes."""
+        directory = jax.config.jax_compilation_cache_dir
+        if not directory or not jax.config.jax_enable_compilation_cache or jax.process_count() > 1:
+            return None
+        return cls(Path(directory) / SUBDIRECTORY, context)
+
+    def key(self, name: str, args: tuple) -> str:
+        blob = json.dumps({"name": name, "context": self.context, "environment": environment(),
+                           "arguments": describe_arguments(args)}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+    def compile(self, step_fn: Callable[..., Any], *args: Any) -> Callable[..., Any]:
+        name = getattr(step_fn, "__name__", type(step_fn).__name__)
+        path = self.last_path = self.directory / f"{name}-{self.key(name, args)}.pkl"
+        if path.exists():
+            try:
+                payload, in_tree, out_tree = pickle.loads(path.read_bytes())
+                compiled = serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+                self.last_hit = True
+                return compiled
+            except Exception as e:  # a truncated or incompatible entry: compile it again
+                print(f"ldc_jax: the cached step {path} did not load ({type(e).__name__}: {e}); compiling it",
+                      flush=True)
+        compiled = step_fn.lower(*args).compile()
+        self.last_hit = False
+        self._write(path, pickle.dumps(serialize_executable.serialize(compiled)))
+        return compiled
+
+    def _write(self, path: Path, data: bytes) -> None:
+        self.directory.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=".tmp-", suffix=".pkl")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+            os.replace(tmp, path)  # atomic: a concurrent reader sees the old file or the whole new one
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+
+__all__ = ["StepCache", "describe_arguments", "environment", "source_digest"]

@@ -1,0 +1,143 @@
+"""Compiled train steps kept on disk (``ldc_jax.train.step_cache``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from functools import partial
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ldc_jax.train import step_cache
+from ldc_jax.train.step_cache import SUBDIRECTORY, StepCache, source_digest
+from tests.conftest import ROOT, SUBPROCESS_ENV
+
+
+@partial(jax.jit, donate_argnums=0)
+def toy_step(state: dict, batch: jax.Array, rng: jax.Array) -> tuple[dict, jax.Array]:
+    noise = jax.random.normal(rng, batch.shape)
+    new = {"w": state["w"] * 0.5 + batch.sum(0), "n": state["n"] + 1}
+    return new, jnp.sum((batch + noise) ** 2)
+
+
+def toy_args(rows: int = 4, dtype=jnp.float32) -> tuple:
+    state = {"w": jnp.arange(3, dtype=dtype), "n": jnp.zeros((), jnp.int32)}
+    batch = jnp.linspace(0, 1, rows * 3, dtype=dtype).reshape(rows, 3)
+    return state, batch, jax.random.key(7)
+
+
+def run_once(compiled, rows: int = 4, dtype=jnp.float32):
+    state, metric = compiled(*toy_args(rows, dtype))
+    return jax.device_get((state, metric))
+
+
+def test_a_second_process_loads_what_the_first_compiled_and_gets_the_same_numbers(tmp_path):
+    first = StepCache(tmp_path, "ctx")
+    got_fresh = run_once(first.compile(toy_step, *toy_args()))
+    assert first.last_hit is False and first.last_path.exists()
+    second = StepCache(tmp_path, "ctx")  # a new object keeps nothing in memory
+    got_loaded = run_once(second.compile(toy_step, *toy_args()))
+    assert second.last_hit is True and second.last_path == first.last_path
+    # Hand-computed: w = 0.5 * [0, 1, 2] + the column sums of linspace(0, 1, 12) reshaped (4, 3).
+    column_sums = np.linspace(0, 1, 12).reshape(4, 3).sum(0)
+    np.testing.assert_allclose(got_loaded[0]["w"], 0.5 * np.arange(3) + column_sums, rtol=1e-6)
+    assert got_loaded[0]["n"] == 1
+    jax.tree.map(np.testing.assert_array_equal, got_loaded, got_fresh)
+
+
+def test_the_key_follows_context_shapes_dtypes_and_the_environment(tmp_path, monkeypatch):
+    cache = StepCache(tmp_path, "ctx")
+    base = cache.key("step", toy_args())
+    assert cache.key("step", toy_args()) == base
+    assert StepCache(tmp_path, "other ctx").key("step", toy_args()) != base
+    assert cache.key("step", toy_args(rows=5)) != base
+    assert cache.key("step", toy_args(dtype=jnp.bfloat16)) != base
+    assert cache.key("other_step", toy_args()) != base
+    env = step_cache.environment()
+    monkeypatch.setattr(step_cache, "environment", lambda: {**env, "source": "edited"})
+    assert cache.key("step", toy_args()) != base
+    monkeypatch.setattr(step_cache, "environment", lambda: {**env, "environ": {"XLA_FLAGS": "--xla_foo"}})
+    assert cache.key("step", toy_args()) != base
+
+
+def test_the_environment_sees_xla_flags_and_jax_options(monkeypatch):
+    before = step_cache.environment()
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    assert step_cache.environment()["environ"] != before["environ"]
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "/elsewhere")  # where the cache lives is not the program
+    monkeypatch.delenv("XLA_FLAGS")
+    assert step_cache.environment()["environ"] == before["environ"]
+    with jax.default_matmul_precision("highest"):
+        assert step_cache.environment()["jax_config"] != before["jax_config"]
+
+
+def test_the_source_digest_changes_with_any_python_file(tmp_path):
+    (tmp_path / "pkg" / "sub").mkdir(parents=True)
+    (tmp_path / "pkg" / "a.py").write_text("x = 1\n")
+    (tmp_path / "pkg" / "sub" / "b.py").write_text("y = 2\n")
+    digest = source_digest.__wrapped__
+    base = digest(tmp_path / "pkg")
+    (tmp_path / "pkg" / "sub" / "b.py").write_text("y = 3\n")
+    assert digest(tmp_path / "pkg") != base
+    (tmp_path / "pkg" / "sub" / "b.py").write_text("y = 2\n")
+    assert digest(tmp_path / "pkg") == base
+    (tmp_path / "pkg" / "notes.txt").write_text("not code")
+    assert digest(tmp_path / "pkg") == base
+    assert len(source_digest()) == 64
+
+
+def test_a_corrupt_entry_is_compiled_again_and_replaced(tmp_path, capsys):
+    cache = StepCache(tmp_path, "ctx")
+    expected = run_once(cache.compile(toy_step, *toy_args()))
+    cache.last_path.write_bytes(b"truncated")
+    got = run_once(cache.compile(toy_step, *toy_args()))
+    assert cache.last_hit is False
+    assert "did not load" in capsys.readouterr().out
+    jax.tree.map(np.testing.assert_array_equal, got, expected)
+    StepCache(tmp_path, "ctx").compile(toy_step, *toy_args())
+    assert [p.name for p in tmp_path.iterdir()] == [cache.last_path.name]  # no temporary files left
+
+
+def test_it_lives_beside_jax_cache_and_is_off_with_it(tmp_path):
+    keep = jax.config.jax_compilation_cache_dir
+    try:
+        jax.config.update("jax_compilation_cache_dir", None)
+        assert StepCache.for_jax_cache("ctx") is None
+        jax.config.update("jax_compilation_cache_dir", str(tmp_path))
+        assert StepCache.for_jax_cache("ctx").directory == tmp_path / SUBDIRECTORY
+    finally:
+        jax.config.update("jax_compilation_cache_dir", keep)
+
+
+def _train(work: Path, xdg: Path, *extra: str) -> str:
+    env = {k: v for k, v in SUBPROCESS_ENV.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(xdg)
+    proc = subprocess.run([sys.executable, "train.py", "--config", "configs/tiny.py", "--workdir", str(work),
+                           "--config.train.num_steps=2", "--config.eval.num_panels=0", *extra],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc.stdout
+
+
+def _losses(work: Path) -> list[float]:
+    return [json.loads(line)["loss"] for line in (work / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_train_py_reuses_its_step_in_a_new_workdir_with_the_same_losses(tmp_path):
+    xdg = tmp_path / "xdg"
+    out = _train(tmp_path / "a", xdg)
+    entries = os.listdir(xdg / "ldc_jax" / "jax" / SUBDIRECTORY)
+    assert len(entries) == 1 and "train step loaded" not in out
+    out = _train(tmp_path / "b", xdg)
+    assert "train step loaded from" in out
+    assert _losses(tmp_path / "b") == _losses(tmp_path / "a")
+    out = _train(tmp_path / "c", xdg, "--config.optim.lr=0.003")  # another config: another program
+    assert "train step loaded" not in out
+    assert len(os.listdir(xdg / "ldc_jax" / "jax" / SUBDIRECTORY)) == 2
+    assert _losses(tmp_path / "c")[0] == _losses(tmp_path / "a")[0]  # same start, other update
+    assert _losses(tmp_path / "c")[1] != _losses(tmp_path / "a")[1]
