@@ -13,8 +13,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from configs import tiny
 from ldc_jax.train import step_cache
-from ldc_jax.train.step_cache import SUBDIRECTORY, StepCache, source_digest
+from ldc_jax.train.step_cache import SUBDIRECTORY, StepCache, run_context, source_digest
 from tests.conftest import ROOT, SUBPROCESS_ENV
 
 
@@ -101,6 +102,29 @@ def test_a_corrupt_entry_is_compiled_again_and_replaced(tmp_path, capsys):
     jax.tree.map(np.testing.assert_array_equal, got, expected)
     StepCache(tmp_path, "ctx").compile(toy_step, *toy_args())
     assert [p.name for p in tmp_path.iterdir()] == [cache.last_path.name]  # no temporary files left
+
+
+def test_only_the_entries_used_last_are_kept(tmp_path):
+    cache = StepCache(tmp_path, "ctx", max_entries=2)
+    names = {}
+    for rows in (1, 2, 3):
+        cache.compile(toy_step, *toy_args(rows))
+        names[rows] = cache.last_path.name
+        os.utime(cache.last_path, (rows, rows))  # distinct times, oldest first
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([names[2], names[3]])
+    cache.compile(toy_step, *toy_args(2))  # a hit makes rows=2 the newest
+    assert cache.last_hit
+    cache.compile(toy_step, *toy_args(4))
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([names[2], cache.last_path.name])
+
+
+def test_the_run_context_holds_the_config_and_the_extras():
+    config = tiny.get_config()
+    base = run_context(config, steps_per_epoch=8)
+    assert json.loads(base)["steps_per_epoch"] == 8
+    assert run_context(config, steps_per_epoch=9) != base
+    config.optim.lr = 0.5
+    assert run_context(config, steps_per_epoch=8) != base
 
 
 def test_it_lives_beside_jax_cache_and_is_off_with_it(tmp_path):

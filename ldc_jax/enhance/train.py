@@ -40,6 +40,7 @@ from ldc_jax.models.enhancer import SCITestModel, StagedEnhancer, sci_enhancer, 
 from ldc_jax.train import step as ts
 from ldc_jax.train.checkpoint import TrainCheckpointer
 from ldc_jax.train.loop import Logger, run_loop
+from ldc_jax.train.step_cache import StepCache, run_context
 
 KINDS = ("sci", "sci_ricd")
 
@@ -173,6 +174,7 @@ def train(config: Any, workdir: str | Path) -> dict[str, Any]:
         state, stopped_at = run_loop(
             state=state, step_fn=step, data=data, mesh=mesh, ckpt=ckpt, log=log,
             total_steps=config.train.num_steps, train_cfg=config.train, seed=config.seed, on_eval=on_eval,
+            step_cache=StepCache.for_jax_cache(run_context(config)),
         )
     finally:
         ckpt.close()

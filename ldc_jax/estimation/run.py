@@ -39,6 +39,7 @@ from ldc_jax.models import checkpoint as model_checkpoint
 from ldc_jax.train.checkpoint import TrainCheckpointer
 from ldc_jax.train.loop import Logger, run_loop
 from ldc_jax.train.parallel import make_parallel_step
+from ldc_jax.train.step_cache import StepCache, run_context
 
 STAGES = ("day", "mono", "night")
 
@@ -145,6 +146,8 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
                               disc_graphdef=disc_graphdef, disc_tx=disc_tx if prior else None,
                               day_graphdef=day_graphdef, schedule=schedule)
     step = make_parallel_step(lambda axis_name: step_fn, "jit", mesh)
+    context = run_context(config, steps_per_epoch=steps_per_epoch, total_steps=total,
+                          day_model=model_checkpoint.read_metadata(config.train.day_model) if prior else None)
     zero = jnp.zeros((), jnp.int32)
     state = EstimationState(step=zero, params=params, batch_stats=batch_stats, opt_state=tx.init(params),
                             disc_params=disc_params, disc_opt_state=disc_opt, pool=pool,
@@ -167,7 +170,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     try:
         state, stopped_at = run_loop(state=state, step_fn=step, data=data, mesh=mesh, ckpt=ckpt, log=log,
                                      total_steps=total, train_cfg=config.train, seed=config.seed,
-                                     on_eval=on_eval)
+                                     on_eval=on_eval, step_cache=StepCache.for_jax_cache(context))
     finally:
         ckpt.close()
     if stopped_at is not None:

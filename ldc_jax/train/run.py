@@ -33,7 +33,7 @@ from ldc_jax.train.checkpoint import TrainCheckpointer
 from ldc_jax.train.compiler import parse_compiler_options
 from ldc_jax.train.loop import Logger, TrainingStopped, run_loop  # noqa: F401 (TrainingStopped: re-export)
 from ldc_jax.train.parallel import make_parallel_step
-from ldc_jax.train.step_cache import StepCache
+from ldc_jax.train.step_cache import StepCache, run_context
 
 
 def model_config(config: Any) -> LDCNetConfig:
@@ -138,7 +138,8 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
         state, stopped_at = run_loop(
             state=state, step_fn=run.step, data=data, mesh=mesh, ckpt=ckpt, log=log,
             total_steps=run.total_steps, train_cfg=config.train, seed=config.seed, on_eval=on_eval,
-            step_cache=StepCache.for_jax_cache(_step_context(config, run)),
+            step_cache=StepCache.for_jax_cache(
+                run_context(config, steps_per_epoch=run.steps_per_epoch, total_steps=run.total_steps)),
         )
     finally:
         ckpt.close()
@@ -150,13 +151,6 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     _keep_best(workdir, run, state, result, int(jax.device_get(state.step)), best)
     log.close()
     return result if result is not None else last_eval
-
-
-def _step_context(config: Any, run: Run) -> str:
-    """What the compiled train step depends on besides its arguments and the environment: the
-    config, and the learning-rate schedule's step counts (from the size of the training set)."""
-    return json.dumps({"config": json.loads(config.to_json()), "steps_per_epoch": run.steps_per_epoch,
-                       "total_steps": run.total_steps}, sort_keys=True)
 
 
 def export_model(directory: Path, run: Run, state: ts.TrainState, extra: dict | None = None) -> None:

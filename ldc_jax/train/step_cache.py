@@ -6,7 +6,8 @@ program up, which for LDCNet's step takes seconds. ``StepCache`` keys the compil
 by what determines that program instead, and stores the serialised executable
 (``jax.experimental.serialize_executable``):
 
-- ``context``: the caller's description of the step, the run's whole config as JSON;
+- ``context``: the caller's description of the step (``run_context``: the run's whole
+  config as JSON, and what the step takes from outside it);
 - the source of the ``ldc_jax`` package (a digest of every ``.py`` file in it);
 - the versions of jax, jaxlib, flax and optax; JAX's configuration flags (those about
   caching aside); ``XLA_FLAGS`` and the other ``JAX_`` / ``XLA_`` environment variables;
@@ -17,8 +18,8 @@ by what determines that program instead, and stores the serialised executable
 Anything else that changed the traced program would make a stale entry; nothing else
 in the package reads its environment. The files live in ``<JAX's cache directory>/
 ldc_jax_steps``, so the cache is on exactly when JAX's is (each command's
-``--nocompile_cache`` turns both off). An entry that fails to load is compiled again
-and replaced. Only single-process runs use it.
+``--nocompile_cache`` turns both off); the ``MAX_ENTRIES`` used last are kept. An entry
+that fails to load is compiled again and replaced. Only single-process runs use it.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from jax.experimental import serialize_executable
 _PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 _VERSIONED = ("jax", "jaxlib", "flax", "optax")
 SUBDIRECTORY = "ldc_jax_steps"
+MAX_ENTRIES = 16
 
 
 @cache
@@ -99,14 +101,23 @@ def describe_arguments(args: tuple) -> str:
     return json.dumps({"tree": str(treedef), "leaves": [one(x) for x in leaves]})
 
 
+def run_context(config: Any, **extra: Any) -> str:
+    """A step's ``context``: the run's config (an ``ml_collections.ConfigDict``) and ``extra``,
+    the JSON-able values the step depends on beyond it (the learning-rate schedule's step
+    counts, which follow the size of the training set; a loaded model's metadata)."""
+    return json.dumps({"config": json.loads(config.to_json()), **extra}, sort_keys=True)
+
+
 class StepCache:
     """``compile(step_fn, *args)``: ``step_fn`` (a jitted function) compiled for ``args``, from
     disk when an earlier process compiled the same step. ``context`` names the step (the run's
-    config as JSON); ``directory`` holds one file per key."""
+    config as JSON); ``directory`` holds one file per key, the ``max_entries`` used last (each
+    edit of the package's source makes new keys, and a full-size step's file is tens of MB)."""
 
-    def __init__(self, directory: Path | str, context: str):
+    def __init__(self, directory: Path | str, context: str, max_entries: int = MAX_ENTRIES):
         self.directory = Path(directory)
         self.context = context
+        self.max_entries = max_entries
         self.last_hit: bool | None = None  # whether the last ``compile`` loaded from disk
         self.last_path: Path | None = None  # and the file it read or wrote
 
@@ -132,6 +143,7 @@ class StepCache:
                 payload, in_tree, out_tree = pickle.loads(path.read_bytes())
                 compiled = serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
                 self.last_hit = True
+                os.utime(path)  # last used now: what the pruning keeps
                 return compiled
             except Exception as e:  # a truncated or incompatible entry: compile it again
                 print(f"ldc_jax: the cached step {path} did not load ({type(e).__name__}: {e}); compiling it",
@@ -139,7 +151,14 @@ class StepCache:
         compiled = step_fn.lower(*args).compile()
         self.last_hit = False
         self._write(path, pickle.dumps(serialize_executable.serialize(compiled)))
+        self._prune()
         return compiled
+
+    def _prune(self) -> None:
+        """Delete all but the ``max_entries`` entries used last."""
+        entries = sorted(self.directory.glob("*.pkl"), key=lambda p: p.stat().st_mtime, reverse=True)
+        for old in entries[self.max_entries:]:
+            old.unlink(missing_ok=True)
 
     def _write(self, path: Path, data: bytes) -> None:
         self.directory.mkdir(parents=True, exist_ok=True)
@@ -153,4 +172,4 @@ class StepCache:
             raise
 
 
-__all__ = ["StepCache", "describe_arguments", "environment", "source_digest"]
+__all__ = ["StepCache", "describe_arguments", "environment", "run_context", "source_digest"]
