@@ -127,6 +127,15 @@ def test_the_run_context_holds_the_config_and_the_extras():
     assert run_context(config, steps_per_epoch=8) != base
 
 
+def test_a_directory_that_cannot_be_written_costs_only_the_cache(tmp_path, capsys):
+    blocked = tmp_path / "file"
+    blocked.write_text("not a directory")
+    cache = StepCache(blocked / "steps", "ctx")
+    expected = run_once(toy_step.lower(*toy_args()).compile())
+    jax.tree.map(np.testing.assert_array_equal, run_once(cache.compile(toy_step, *toy_args())), expected)
+    assert cache.last_hit is False and "was not cached" in capsys.readouterr().out
+
+
 def test_it_lives_beside_jax_cache_and_is_off_with_it(tmp_path):
     keep = jax.config.jax_compilation_cache_dir
     try:

@@ -150,19 +150,29 @@ class StepCache:
                       flush=True)
         compiled = step_fn.lower(*args).compile()
         self.last_hit = False
-        self._write(path, pickle.dumps(serialize_executable.serialize(compiled)))
-        self._prune()
+        try:
+            self._write(path, pickle.dumps(serialize_executable.serialize(compiled)))
+            self._prune()
+        except OSError as e:  # a full or read-only disk costs the next run its head start, not this run
+            print(f"ldc_jax: the compiled step was not cached in {self.directory} ({e})", flush=True)
         return compiled
 
     def _prune(self) -> None:
         """Delete all but the ``max_entries`` entries used last."""
-        entries = sorted(self.directory.glob("*.pkl"), key=lambda p: p.stat().st_mtime, reverse=True)
+        def last_used(entry: Path) -> float:
+            try:
+                return entry.stat().st_mtime
+            except FileNotFoundError:  # another process pruned it first
+                return float("-inf")
+
+        entries = sorted(self.directory.glob("*.pkl"), key=last_used, reverse=True)
         for old in entries[self.max_entries:]:
             old.unlink(missing_ok=True)
 
     def _write(self, path: Path, data: bytes) -> None:
         self.directory.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=".tmp-", suffix=".pkl")
+        # Not "*.pkl": another process's pruning must not see a file still being written.
+        fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=".tmp-", suffix=".part")
         try:
             with os.fdopen(fd, "wb") as f:
                 f.write(data)
