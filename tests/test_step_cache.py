@@ -127,6 +127,32 @@ def test_the_run_context_holds_the_config_and_the_extras():
     assert run_context(config, steps_per_epoch=8) != base
 
 
+class FromJaxCache:
+    """``toy_step`` as if JAX's persistent cache had supplied its executable: its compile
+    records the event JAX records on a cache hit."""
+
+    __name__ = "toy_step"
+
+    def lower(self, *args):
+        lowered = toy_step.lower(*args)
+
+        class Lowered:
+            def compile(self):
+                jax.monitoring.record_event("/jax/compilation_cache/cache_hits")
+                return lowered.compile()
+
+        return Lowered()
+
+
+def test_a_step_that_jax_cache_supplied_is_not_stored(tmp_path):
+    cache = StepCache(tmp_path, "ctx")
+    got = run_once(cache.compile(FromJaxCache(), *toy_args()))
+    assert cache.last_hit is False and not list(tmp_path.iterdir())
+    jax.tree.map(np.testing.assert_array_equal, got, run_once(toy_step.lower(*toy_args()).compile()))
+    cache.compile(toy_step, *toy_args())  # a real compile of the same step is stored, under the same key
+    assert [p.name for p in tmp_path.iterdir()] == [cache.last_path.name]
+
+
 def test_a_directory_that_cannot_be_written_costs_only_the_cache(tmp_path, capsys):
     blocked = tmp_path / "file"
     blocked.write_text("not a directory")
@@ -174,3 +200,12 @@ def test_train_py_reuses_its_step_in_a_new_workdir_with_the_same_losses(tmp_path
     assert len(os.listdir(xdg / "ldc_jax" / "jax" / SUBDIRECTORY)) == 2
     assert _losses(tmp_path / "c")[0] == _losses(tmp_path / "a")[0]  # same start, other update
     assert _losses(tmp_path / "c")[1] != _losses(tmp_path / "a")[1]
+    # Without its entry, the step comes from JAX's cache, and that copy must not be stored:
+    # it would load without some kernels and fail when it runs.
+    for entry in (xdg / "ldc_jax" / "jax" / SUBDIRECTORY).iterdir():
+        entry.unlink()
+    for run in ("d", "e"):
+        out = _train(tmp_path / run, xdg)
+        assert "train step loaded" not in out
+        assert _losses(tmp_path / run) == _losses(tmp_path / "a")
+    assert not list((xdg / "ldc_jax" / "jax" / SUBDIRECTORY).iterdir())

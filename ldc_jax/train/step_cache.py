@@ -18,8 +18,9 @@ by what determines that program instead, and stores the serialised executable
 Anything else that changed the traced program would make a stale entry; nothing else
 in the package reads its environment. The files live in ``<JAX's cache directory>/
 ldc_jax_steps``, so the cache is on exactly when JAX's is (each command's
-``--nocompile_cache`` turns both off); the ``MAX_ENTRIES`` used last are kept. An entry
-that fails to load is compiled again and replaced. Only single-process runs use it.
+``--nocompile_cache`` turns both off); the ``MAX_ENTRIES`` used last are kept. Only a
+step XLA compiled is stored, not one JAX's cache supplied. An entry that fails to load is
+compiled again and replaced. Only single-process runs use it.
 """
 
 from __future__ import annotations
@@ -108,6 +109,25 @@ def run_context(config: Any, **extra: Any) -> str:
     return json.dumps({"config": json.loads(config.to_json()), **extra}, sort_keys=True)
 
 
+_JAX_CACHE_HIT = "/jax/compilation_cache/cache_hits"
+
+
+def _compile_noting_jax_cache_hits(step_fn: Callable[..., Any], args: tuple) -> tuple[Any, bool]:
+    """``step_fn.lower(*args).compile()``, and whether JAX's persistent cache supplied it."""
+    hits = []
+
+    def listen(event: str, **kwargs: Any) -> None:
+        if event == _JAX_CACHE_HIT:
+            hits.append(event)
+
+    jax.monitoring.register_event_listener(listen)
+    try:
+        compiled = step_fn.lower(*args).compile()
+    finally:
+        jax.monitoring.unregister_event_listener(listen)
+    return compiled, bool(hits)
+
+
 class StepCache:
     """``compile(step_fn, *args)``: ``step_fn`` (a jitted function) compiled for ``args``, from
     disk when an earlier process compiled the same step. ``context`` names the step (the run's
@@ -148,8 +168,13 @@ class StepCache:
             except Exception as e:  # a truncated or incompatible entry: compile it again
                 print(f"ldc_jax: the cached step {path} did not load ({type(e).__name__}: {e}); compiling it",
                       flush=True)
-        compiled = step_fn.lower(*args).compile()
+        compiled, from_jax_cache = _compile_noting_jax_cache_hits(step_fn, args)
         self.last_hit = False
+        if from_jax_cache:
+            # An executable that JAX loaded from its own cache serialises without some of its
+            # kernels (jaxlib 0.10.2 on XLA:CPU: "Function ... not found" when the copy runs),
+            # so only a freshly compiled step is stored.
+            return compiled
         try:
             self._write(path, pickle.dumps(serialize_executable.serialize(compiled)))
             self._prune()
