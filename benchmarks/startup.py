@@ -120,8 +120,9 @@ prev, out = t0, {{}}
 for name, t in marks.items():
     out[name] = t - prev
     prev = t
-if not {from_step_cache}:
-    steps.compile(run.step, *args)  # fills the step cache for the next process (not timed)
+if {fill_step_cache}:  # for the last process, not timed: a step from JAX's cache would not be stored
+    jax.config.update("jax_enable_compilation_cache", False)
+    steps.compile(run.step, *args)
 print(json.dumps(out))
 """
 
@@ -135,7 +136,8 @@ def measure_phases(config: str, tmp: Path) -> dict[str, dict[str, float]]:
            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.5"}
     phases = {}
     for label in ("cold", "warm", "warm, step cache"):
-        script = _PHASES.format(module=module, from_step_cache=label == "warm, step cache")
+        script = _PHASES.format(module=module, from_step_cache=label == "warm, step cache",
+                                fill_step_cache=label == "cold")
         proc = subprocess.run([sys.executable, "-c", script, str(tmp / "steps")], cwd=ROOT, env=env,
                               capture_output=True, text=True)
         if proc.returncode != 0:
