@@ -37,7 +37,7 @@ def run_once(compiled, rows: int = 4, dtype=jnp.float32):
     return jax.device_get((state, metric))
 
 
-def test_a_second_process_loads_what_the_first_compiled_and_gets_the_same_numbers(tmp_path):
+def test_a_new_cache_object_loads_what_the_first_compiled_and_gets_the_same_numbers(tmp_path):
     first = StepCache(tmp_path, "ctx")
     got_fresh = run_once(first.compile(toy_step, *toy_args()))
     assert first.last_hit is False and first.last_path.exists()
