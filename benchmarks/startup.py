@@ -1,7 +1,7 @@
 """Start-up time of the commands, cold and warm: process start to the first train step, and
-``python -m ldc_jax.predict`` on the model that training exported.
+``python -m ldc_jax.predict`` on the model that training exported (or on ``--checkpoint``).
 
-    python benchmarks/startup.py [--config configs/demo.py] [--out benchmarks/results/startup.json]
+    python benchmarks/startup.py [--config configs/demo.py] [--checkpoint DIR] [--out benchmarks/results/startup.json]
 
 Each run is a fresh process with ``XDG_CACHE_HOME`` pointed at a new directory
 (``JAX_COMPILATION_CACHE_DIR`` removed), so the commands' per-user compilation cache
@@ -15,7 +15,7 @@ images, which compiles too).
 ``--phases`` also splits a train step's start in fresh processes (cold, then warm,
 sharing one cache directory) into imports, ``build``, ``initial_state``, the first
 batch, tracing and lowering, compiling (a cache hit when warm) and the first run; a third
-process loads the compiled step from the step cache (``ldc_jax.train.step_cache``, what
+process loads the compiled step from the step cache (``ldc_jax.step_cache``, what
 ``train.py`` does), which skips tracing and lowering: its "compile" is the load.
 """
 
@@ -68,7 +68,7 @@ def _timed(args: list[str], env: dict[str, str], *, first_line: Path | None = No
     return {"whole_s": whole, **({"first_step_s": first} if first_line is not None else {})}
 
 
-def measure(config: str, cache: bool, tmp: Path) -> dict[str, Any]:
+def measure(config: str, cache: bool, tmp: Path, checkpoint: Path | None = None) -> dict[str, Any]:
     cache_home = tmp / "cache"
     env = _env(cache_home)
     flag = [] if cache else ["--nocompile_cache"]
@@ -83,7 +83,7 @@ def measure(config: str, cache: bool, tmp: Path) -> dict[str, Any]:
     image_io.write_depth(tmp / "sparse.png", np.where(rng.random((128, 224)) < 0.05, 20.0, 0.0))
     predict = {}
     for label in ("cold", "warm"):
-        predict[label] = _timed(["-m", "ldc_jax.predict", "--checkpoint", str(tmp / "run_cold" / "model"),
+        predict[label] = _timed(["-m", "ldc_jax.predict", "--checkpoint", str(checkpoint or tmp / "run_cold" / "model"),
                                  "--image", str(tmp / "rgb.png"), "--sparse", str(tmp / "sparse.png"),
                                  "--output", str(tmp / f"dense_{label}.png"),
                                  *([] if cache else ["--nocompile-cache"])], env)
@@ -98,7 +98,7 @@ from configs import {module} as cfg_module
 from ldc_jax import sharding
 from ldc_jax.data.pipeline import TrainAugment, train_dataset
 from ldc_jax.train.run import build, initial_state
-from ldc_jax.train.step_cache import StepCache
+from ldc_jax.step_cache import StepCache
 marks = {{"imports": time.perf_counter()}}
 config = cfg_module.get_config()
 run = build(config); marks["build"] = time.perf_counter()
@@ -168,16 +168,18 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--config", default="configs/demo.py")
     p.add_argument("--without-cache", action="store_true", help="also measure with --nocompile_cache")
     p.add_argument("--phases", action="store_true", help="also split a train step's start-up into phases")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="the model predict runs (default: the one the cold train run exported), e.g. a converted one")
     p.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
     results: dict[str, Any] = {
-        "setting": {"config": args.config},
+        "setting": {"config": args.config, "checkpoint": str(args.checkpoint) if args.checkpoint else None},
         "env": {**cpu_description(), "cpu_count": os.cpu_count(), "host": platform.node()},
         "rows": {},
     }
     for cache in (True, False) if args.without_cache else (True,):
         with tempfile.TemporaryDirectory() as tmp:
-            results["rows"]["on" if cache else "off"] = measure(args.config, cache, Path(tmp))
+            results["rows"]["on" if cache else "off"] = measure(args.config, cache, Path(tmp), args.checkpoint)
         print(f"  cache {'on' if cache else 'off'} done", flush=True)
     if args.phases:
         with tempfile.TemporaryDirectory() as tmp:

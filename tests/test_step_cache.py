@@ -1,4 +1,4 @@
-"""Compiled train steps kept on disk (``ldc_jax.train.step_cache``)."""
+"""Compiled train steps kept on disk (``ldc_jax.step_cache``)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from configs import tiny
-from ldc_jax.train import step_cache
-from ldc_jax.train.step_cache import SUBDIRECTORY, StepCache, run_context, source_digest
+from ldc_jax import step_cache
+from ldc_jax.step_cache import SUBDIRECTORY, CompiledPerSignature, StepCache, run_context, source_digest
 from tests.conftest import ROOT, SUBPROCESS_ENV
 
 
@@ -116,6 +116,30 @@ def test_only_the_entries_used_last_are_kept(tmp_path):
     assert cache.last_hit
     cache.compile(toy_step, *toy_args(4))
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([names[2], cache.last_path.name])
+
+
+class CountingCache(StepCache):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.compiles = 0
+
+    def compile(self, step_fn, *args):
+        self.compiles += 1
+        return super().compile(step_fn, *args)
+
+
+def test_one_program_per_signature_through_the_cache(tmp_path):
+    cache = CountingCache(tmp_path, "ctx")
+    call = CompiledPerSignature(toy_step, cache)
+    expected = {rows: run_once(toy_step.lower(*toy_args(rows)).compile(), rows) for rows in (2, 3)}
+    for rows in (2, 3, 2, 3):
+        jax.tree.map(np.testing.assert_array_equal, jax.device_get(call(*toy_args(rows))), expected[rows])
+    assert cache.compiles == 2 and len(list(tmp_path.iterdir())) == 2
+    again = CountingCache(tmp_path, "ctx")
+    CompiledPerSignature(toy_step, again)(*toy_args(3))
+    assert again.last_hit and again.compiles == 1
+    jax.tree.map(np.testing.assert_array_equal, jax.device_get(CompiledPerSignature(toy_step, None)(*toy_args(2))),
+                 expected[2])
 
 
 def test_the_run_context_holds_the_config_and_the_extras():

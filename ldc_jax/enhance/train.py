@@ -37,10 +37,10 @@ from ldc_jax.enhance.inference import enhance_image
 from ldc_jax.models import checkpoint as model_checkpoint
 from ldc_jax.models import functional
 from ldc_jax.models.enhancer import SCITestModel, StagedEnhancer, sci_enhancer, sci_init_
+from ldc_jax.step_cache import StepCache, run_context
 from ldc_jax.train import step as ts
 from ldc_jax.train.checkpoint import TrainCheckpointer
 from ldc_jax.train.loop import Logger, run_loop
-from ldc_jax.train.step_cache import StepCache, run_context
 
 KINDS = ("sci", "sci_ricd")
 

@@ -36,10 +36,10 @@ from ldc_jax.estimation.networks.discriminator import PatchDiscriminator
 from ldc_jax.estimation.networks.torchvision_weights import load_torchvision_resnet
 from ldc_jax.estimation.train_step import EstimationState, make_optimizers, make_train_step
 from ldc_jax.models import checkpoint as model_checkpoint
+from ldc_jax.step_cache import StepCache, run_context
 from ldc_jax.train.checkpoint import TrainCheckpointer
 from ldc_jax.train.loop import Logger, run_loop
 from ldc_jax.train.parallel import make_parallel_step
-from ldc_jax.train.step_cache import StepCache, run_context
 
 STAGES = ("day", "mono", "night")
 

@@ -32,6 +32,7 @@ or the checkpoint are unusable (one line, nothing written).
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
@@ -54,6 +55,7 @@ from ldc_jax.data.pipeline import to_model_inputs
 from ldc_jax.evaluate import loop as eval_loop
 from ldc_jax.evaluate import panels
 from ldc_jax.models import checkpoint, functional
+from ldc_jax.step_cache import CompiledPerSignature, StepCache
 
 
 def make_predictor(checkpoint_dir: str | Path, *,
@@ -62,11 +64,18 @@ def make_predictor(checkpoint_dir: str | Path, *,
     (N, H, W, 1) to dense metres (N, H, W, 1), clamped at 0.
 
     The model runs with ``size_policy="pad"`` (edge-padded to its multiple of 16, cropped
-    back); one program is compiled per batch shape.
+    back); one program is compiled per batch shape, kept on disk beside JAX's cache when that
+    is on (``ldc_jax.step_cache``).
     """
     model = checkpoint.load_model(checkpoint_dir, size_policy="pad")
     graphdef, params, batch_stats = functional.split_model(model, train=False)
-    predict = jax.jit(eval_loop.make_predict(functional.make_eval_forward(graphdef), flip_tta=flip_tta))
+    meta = checkpoint.read_metadata(checkpoint_dir)
+    # The program depends on the network's structure and the TTA, not on the weights (arguments).
+    context = json.dumps({"model": meta.get("model"), "model_config": meta.get("model_config"),
+                          "size_policy": "pad", "flip_tta": flip_tta}, sort_keys=True)
+    predict = CompiledPerSignature(
+        jax.jit(eval_loop.make_predict(functional.make_eval_forward(graphdef), flip_tta=flip_tta)),
+        StepCache.for_jax_cache(context))
     mesh = sharding.make_mesh(1)
 
     def run(rgb: np.ndarray, sparse: np.ndarray) -> np.ndarray:

@@ -20,9 +20,9 @@ import jax
 import numpy as np
 
 from ldc_jax import sharding
+from ldc_jax.step_cache import StepCache
 from ldc_jax.train.checkpoint import TrainCheckpointer
 from ldc_jax.train.host_memory import trim_host_heap
-from ldc_jax.train.step_cache import StepCache
 
 
 class TrainingStopped(RuntimeError):

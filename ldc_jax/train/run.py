@@ -27,13 +27,13 @@ from ldc_jax.evaluate import loop as eval_loop
 from ldc_jax.models import checkpoint as model_checkpoint
 from ldc_jax.models import functional
 from ldc_jax.models.ldcnet import LDCNetConfig
+from ldc_jax.step_cache import StepCache, run_context
 from ldc_jax.train import optim
 from ldc_jax.train import step as ts
 from ldc_jax.train.checkpoint import TrainCheckpointer
 from ldc_jax.train.compiler import parse_compiler_options
 from ldc_jax.train.loop import Logger, TrainingStopped, run_loop  # noqa: F401 (TrainingStopped: re-export)
 from ldc_jax.train.parallel import make_parallel_step
-from ldc_jax.train.step_cache import StepCache, run_context
 
 
 def model_config(config: Any) -> LDCNetConfig:

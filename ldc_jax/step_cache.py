@@ -40,7 +40,7 @@ from typing import Any
 import jax
 from jax.experimental import serialize_executable
 
-_PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+_PACKAGE_ROOT = Path(__file__).resolve().parent
 _VERSIONED = ("jax", "jaxlib", "flax", "optax")
 SUBDIRECTORY = "ldc_jax_steps"
 MAX_ENTRIES = 16
@@ -207,4 +207,23 @@ class StepCache:
             raise
 
 
-__all__ = ["StepCache", "describe_arguments", "environment", "run_context", "source_digest"]
+class CompiledPerSignature:
+    """``fn`` (a jitted function) called through ``cache`` (None: called as it is): one compiled
+    program per signature of the arguments (``describe_arguments``), each from disk when an
+    earlier process compiled it."""
+
+    def __init__(self, fn: Callable[..., Any], cache: StepCache | None):
+        self.fn, self.cache = fn, cache
+        self._compiled: dict[str, Callable[..., Any]] = {}
+
+    def __call__(self, *args: Any) -> Any:
+        if self.cache is None:
+            return self.fn(*args)
+        signature = describe_arguments(args)
+        if signature not in self._compiled:
+            self._compiled[signature] = self.cache.compile(self.fn, *args)
+        return self._compiled[signature](*args)
+
+
+__all__ = ["CompiledPerSignature", "StepCache", "describe_arguments", "environment", "run_context",
+           "source_digest"]
