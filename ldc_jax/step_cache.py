@@ -1,4 +1,4 @@
-"""Compiled train steps kept on disk, so that a rerun skips tracing and lowering too.
+"""Compiled programs (train steps, predict's forward) kept on disk, so that a rerun skips tracing and lowering too.
 
 JAX's persistent compilation cache (``ldc_jax.compile_cache``) keys a program by its
 lowered HLO, so every rerun still traces and lowers the step before it can look the
