@@ -39,8 +39,8 @@ def abstract_model(cfg: LDCNetConfig | Mapping[str, Any]) -> LDCNet:
 
 @functools.cache
 def _traced_structure(cfg: LDCNetConfig) -> LDCNet:
-    # Tracing the constructor takes about a second (NNX builds a message for every RNG
-    # counter it updates under a tracer); a clone takes a few milliseconds.
+    # Tracing the constructor is slow (NNX builds a message for every RNG counter it updates
+    # under a tracer); cloning its result is not.
     return nnx.eval_shape(lambda: LDCNet(cfg, rngs=nnx.Rngs(0)))
 
 
