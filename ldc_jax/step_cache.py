@@ -21,6 +21,11 @@ ldc_jax_steps``, so the cache is on exactly when JAX's is (each command's
 ``--nocompile_cache`` turns both off); the ``MAX_ENTRIES`` used last are kept. Only a
 step XLA compiled is stored, not one JAX's cache supplied. An entry that fails to load is
 compiled again and replaced. Only single-process runs use it.
+
+Loading a large step takes seconds too (XLA:CPU rebuilds its thunks from the
+serialised form). ``preload`` starts it in a background thread before the arguments
+exist, from a small file per context (``<context key>.last``) that names the entry the
+context used last; ``compile`` takes that load only when the whole key matches.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ import os
 import pickle
 import platform
 import tempfile
+import threading
 from collections.abc import Callable
 from functools import cache
 from pathlib import Path
@@ -128,6 +134,36 @@ def _compile_noting_jax_cache_hits(step_fn: Callable[..., Any], args: tuple) -> 
     return compiled, bool(hits)
 
 
+def _load(path: Path) -> Callable[..., Any]:
+    payload, in_tree, out_tree = pickle.loads(path.read_bytes())
+    return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+
+
+class _PendingLoad:
+    """``_load(path)`` in a daemon thread; ``result()`` waits for it and returns or raises."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._thread = threading.Thread(target=self._run, name=f"load {path.name}", daemon=True)
+        self._value: Callable[..., Any] | None = None
+        self._error: BaseException | None = None
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            self._value = _load(self.path)
+        except BaseException as e:  # handed to the caller of result()
+            self._error = e
+
+    def result(self) -> Callable[..., Any]:
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+
 class StepCache:
     """``compile(step_fn, *args)``: ``step_fn`` (a jitted function) compiled for ``args``, from
     disk when an earlier process compiled the same step. ``context`` names the step (the run's
@@ -140,6 +176,7 @@ class StepCache:
         self.max_entries = max_entries
         self.last_hit: bool | None = None  # whether the last ``compile`` loaded from disk
         self.last_path: Path | None = None  # and the file it read or wrote
+        self._pending: dict[Path, _PendingLoad] = {}
 
     @classmethod
     def for_jax_cache(cls, context: str) -> StepCache | None:
@@ -150,20 +187,47 @@ class StepCache:
             return None
         return cls(Path(directory) / SUBDIRECTORY, context)
 
-    def key(self, name: str, args: tuple) -> str:
-        blob = json.dumps({"name": name, "context": self.context, "environment": environment(),
-                           "arguments": describe_arguments(args)}, sort_keys=True)
+    def context_key(self) -> str:
+        """The part of every key here that is not the step's name and arguments: the context and
+        the environment."""
+        blob = json.dumps({"context": self.context, "environment": environment()}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()
+
+    def key(self, name: str, args: tuple) -> str:
+        blob = json.dumps({"context_key": self.context_key(), "name": name, "arguments": describe_arguments(args)})
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+    def _pointer(self) -> Path:
+        """The file that names the entry this context used last."""
+        return self.directory / f"{self.context_key()}.last"
+
+    def preload(self) -> None:
+        """Start loading, in a background thread, the entry this context used last, before the
+        caller has the arguments that ``compile`` needs for the whole key.
+
+        Deserialising a step takes seconds on a CPU and mostly releases the GIL, so it overlaps
+        what the caller does meanwhile (building the model, drawing the initial state).
+        ``compile`` takes the loaded step only if its whole key names the same entry."""
+        try:
+            entry = self.directory / self._pointer().read_text().strip()
+        except OSError:
+            return
+        if entry.suffix != ".pkl" or entry.parent != self.directory or not entry.exists():
+            return
+        pending = _PendingLoad(entry)
+        self._pending[entry] = pending
+        pending.start()
 
     def compile(self, step_fn: Callable[..., Any], *args: Any) -> Callable[..., Any]:
         name = getattr(step_fn, "__name__", type(step_fn).__name__)
         path = self.last_path = self.directory / f"{name}-{self.key(name, args)}.pkl"
-        if path.exists():
+        pending = self._pending.pop(path, None)
+        if pending is not None or path.exists():
             try:
-                payload, in_tree, out_tree = pickle.loads(path.read_bytes())
-                compiled = serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+                compiled = pending.result() if pending is not None else _load(path)
                 self.last_hit = True
                 os.utime(path)  # last used now: what the pruning keeps
+                self._note_last_used(path)
                 return compiled
             except Exception as e:  # a truncated or incompatible entry: compile it again
                 print(f"ldc_jax: the cached step {path} did not load ({type(e).__name__}: {e}); compiling it",
@@ -177,10 +241,17 @@ class StepCache:
             return compiled
         try:
             self._write(path, pickle.dumps(serialize_executable.serialize(compiled)))
+            self._note_last_used(path)
             self._prune()
         except OSError as e:  # a full or read-only disk costs the next run its head start, not this run
             print(f"ldc_jax: the compiled step was not cached in {self.directory} ({e})", flush=True)
         return compiled
+
+    def _note_last_used(self, path: Path) -> None:
+        try:
+            self._write(self._pointer(), path.name.encode())
+        except OSError:  # costs the next run only the overlap of its load
+            pass
 
     def _prune(self) -> None:
         """Delete all but the ``max_entries`` entries used last."""
@@ -193,6 +264,12 @@ class StepCache:
         entries = sorted(self.directory.glob("*.pkl"), key=last_used, reverse=True)
         for old in entries[self.max_entries:]:
             old.unlink(missing_ok=True)
+        for pointer in self.directory.glob("*.last"):
+            try:
+                if not (self.directory / pointer.read_text().strip()).exists():
+                    pointer.unlink(missing_ok=True)
+            except OSError:
+                pass
 
     def _write(self, path: Path, data: bytes) -> None:
         self.directory.mkdir(parents=True, exist_ok=True)

@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 from functools import partial
 from pathlib import Path
 
@@ -35,6 +36,10 @@ def toy_args(rows: int = 4, dtype=jnp.float32) -> tuple:
 def run_once(compiled, rows: int = 4, dtype=jnp.float32):
     state, metric = compiled(*toy_args(rows, dtype))
     return jax.device_get((state, metric))
+
+
+def _entries(directory: Path) -> list[str]:
+    return sorted(p.name for p in directory.glob("*.pkl"))
 
 
 def test_a_new_cache_object_loads_what_the_first_compiled_and_gets_the_same_numbers(tmp_path):
@@ -101,7 +106,8 @@ def test_a_corrupt_entry_is_compiled_again_and_replaced(tmp_path, capsys):
     assert "did not load" in capsys.readouterr().out
     jax.tree.map(np.testing.assert_array_equal, got, expected)
     StepCache(tmp_path, "ctx").compile(toy_step, *toy_args())
-    assert [p.name for p in tmp_path.iterdir()] == [cache.last_path.name]  # no temporary files left
+    # No temporary files left: the entry and the context's pointer to it.
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([cache.last_path.name, f"{cache.context_key()}.last"])
 
 
 def test_only_the_entries_used_last_are_kept(tmp_path):
@@ -111,11 +117,14 @@ def test_only_the_entries_used_last_are_kept(tmp_path):
         cache.compile(toy_step, *toy_args(rows))
         names[rows] = cache.last_path.name
         os.utime(cache.last_path, (rows, rows))  # distinct times, oldest first
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([names[2], names[3]])
+    assert _entries(tmp_path) == sorted([names[2], names[3]])
     cache.compile(toy_step, *toy_args(2))  # a hit makes rows=2 the newest
     assert cache.last_hit
     cache.compile(toy_step, *toy_args(4))
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([names[2], cache.last_path.name])
+    assert _entries(tmp_path) == sorted([names[2], cache.last_path.name])
+    # One pointer per context, naming an entry that is still there.
+    (pointer,) = tmp_path.glob("*.last")
+    assert pointer.read_text() == cache.last_path.name
 
 
 class CountingCache(StepCache):
@@ -134,7 +143,7 @@ def test_one_program_per_signature_through_the_cache(tmp_path):
     expected = {rows: run_once(toy_step.lower(*toy_args(rows)).compile(), rows) for rows in (2, 3)}
     for rows in (2, 3, 2, 3):
         jax.tree.map(np.testing.assert_array_equal, jax.device_get(call(*toy_args(rows))), expected[rows])
-    assert cache.compiles == 2 and len(list(tmp_path.iterdir())) == 2
+    assert cache.compiles == 2 and len(_entries(tmp_path)) == 2
     again = CountingCache(tmp_path, "ctx")
     CompiledPerSignature(toy_step, again)(*toy_args(3))
     assert again.last_hit and again.compiles == 1
@@ -168,13 +177,86 @@ class FromJaxCache:
         return Lowered()
 
 
+def _loads_by_thread(monkeypatch) -> list[str]:
+    """The names of the threads that ``step_cache._load`` runs in, from now on."""
+    threads, load = [], step_cache._load
+
+    def counted(path):
+        threads.append(threading.current_thread().name)
+        return load(path)
+
+    monkeypatch.setattr(step_cache, "_load", counted)
+    return threads
+
+
+def test_preload_loads_the_context_last_entry_in_a_thread_and_compile_takes_it(tmp_path, monkeypatch):
+    StepCache(tmp_path, "ctx").compile(toy_step, *toy_args(rows=3))
+    expected = run_once(StepCache(tmp_path, "ctx").compile(toy_step, *toy_args(rows=2)), rows=2)
+    threads = _loads_by_thread(monkeypatch)
+    cache = StepCache(tmp_path, "ctx")
+    cache.preload()  # rows=2 was used last: that entry loads before any arguments exist
+    assert len(threads) == 1 and threads[0].startswith("load toy_step-")
+    got = run_once(cache.compile(toy_step, *toy_args(rows=2)), rows=2)
+    assert cache.last_hit and threads == [threads[0]]  # taken from the thread, not loaded again
+    jax.tree.map(np.testing.assert_array_equal, got, expected)
+    # rows=3 is a hit too, loaded in the caller's thread, and becomes the context's last entry.
+    cache.compile(toy_step, *toy_args(rows=3))
+    assert cache.last_hit and threads[1] == "MainThread"
+    StepCache(tmp_path, "ctx").preload()
+    assert len(threads) == 3 and threads[2] != "MainThread"
+    assert (tmp_path / f"{cache.context_key()}.last").read_text() == cache.last_path.name
+
+
+def test_a_preload_that_misses_leaves_compile_as_it_was(tmp_path, monkeypatch):
+    first = StepCache(tmp_path, "ctx")
+    first.compile(toy_step, *toy_args(rows=2))
+    threads = _loads_by_thread(monkeypatch)
+    other = StepCache(tmp_path, "other ctx")
+    other.preload()  # nothing was used in this context
+    assert threads == []
+    cache = StepCache(tmp_path, "ctx")
+    cache.preload()
+    got = run_once(cache.compile(toy_step, *toy_args(rows=4)), rows=4)  # another shape than the preloaded one
+    assert cache.last_hit is False
+    jax.tree.map(np.testing.assert_array_equal, got, run_once(toy_step.lower(*toy_args(4)).compile(), rows=4))
+    # A pointer to a deleted entry, or to a file outside the directory, loads nothing.
+    pointer = tmp_path / f"{first.context_key()}.last"
+    assert pointer.read_text() == cache.last_path.name  # the rows=4 step, stored just now
+    cache.last_path.unlink()
+    threads.clear()
+    StepCache(tmp_path, "ctx").preload()
+    pointer.write_text("../outside.pkl")
+    (tmp_path.parent / "outside.pkl").write_bytes(b"x")
+    StepCache(tmp_path, "ctx").preload()
+    assert threads == []
+
+
+def test_a_preloaded_entry_that_fails_to_load_is_compiled_again(tmp_path, capsys):
+    cache = StepCache(tmp_path, "ctx")
+    expected = run_once(cache.compile(toy_step, *toy_args()))
+    cache.last_path.write_bytes(b"truncated")
+    again = StepCache(tmp_path, "ctx")
+    again.preload()
+    got = run_once(again.compile(toy_step, *toy_args()))
+    assert again.last_hit is False and "did not load" in capsys.readouterr().out
+    jax.tree.map(np.testing.assert_array_equal, got, expected)
+
+
+def test_pruning_drops_pointers_to_deleted_entries(tmp_path):
+    a, b = StepCache(tmp_path, "a", max_entries=1), StepCache(tmp_path, "b", max_entries=1)
+    a.compile(toy_step, *toy_args())
+    os.utime(a.last_path, (1, 1))
+    b.compile(toy_step, *toy_args())  # prunes a's entry, then a's pointer
+    assert [p.name for p in tmp_path.glob("*.last")] == [f"{b.context_key()}.last"]
+
+
 def test_a_step_that_jax_cache_supplied_is_not_stored(tmp_path):
     cache = StepCache(tmp_path, "ctx")
     got = run_once(cache.compile(FromJaxCache(), *toy_args()))
     assert cache.last_hit is False and not list(tmp_path.iterdir())
     jax.tree.map(np.testing.assert_array_equal, got, run_once(toy_step.lower(*toy_args()).compile()))
     cache.compile(toy_step, *toy_args())  # a real compile of the same step is stored, under the same key
-    assert [p.name for p in tmp_path.iterdir()] == [cache.last_path.name]
+    assert _entries(tmp_path) == [cache.last_path.name]
 
 
 def test_a_directory_that_cannot_be_written_costs_only_the_cache(tmp_path, capsys):
@@ -214,14 +296,13 @@ def _losses(work: Path) -> list[float]:
 def test_train_py_reuses_its_step_in_a_new_workdir_with_the_same_losses(tmp_path):
     xdg = tmp_path / "xdg"
     out = _train(tmp_path / "a", xdg)
-    entries = os.listdir(xdg / "ldc_jax" / "jax" / SUBDIRECTORY)
-    assert len(entries) == 1 and "train step loaded" not in out
+    assert len(_entries(xdg / "ldc_jax" / "jax" / SUBDIRECTORY)) == 1 and "train step loaded" not in out
     out = _train(tmp_path / "b", xdg)
     assert "train step loaded from" in out
     assert _losses(tmp_path / "b") == _losses(tmp_path / "a")
     out = _train(tmp_path / "c", xdg, "--config.optim.lr=0.003")  # another config: another program
     assert "train step loaded" not in out
-    assert len(os.listdir(xdg / "ldc_jax" / "jax" / SUBDIRECTORY)) == 2
+    assert len(_entries(xdg / "ldc_jax" / "jax" / SUBDIRECTORY)) == 2
     assert _losses(tmp_path / "c")[0] == _losses(tmp_path / "a")[0]  # same start, other update
     assert _losses(tmp_path / "c")[1] != _losses(tmp_path / "a")[1]
     # Without its entry, the step comes from JAX's cache, and that copy must not be stored:

@@ -117,6 +117,12 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
         raise ValueError(f"train.batch_size={global_bs} must be a multiple of the {mesh.size} devices")
     steps_per_epoch = max(len(primary) // global_bs, 1)
     total = config.train.num_steps or config.train.epochs * steps_per_epoch
+    context = run_context(config, steps_per_epoch=steps_per_epoch, total_steps=total,
+                          day_model=model_checkpoint.read_metadata(config.train.day_model)
+                          if prior and config.train.day_model else None)
+    step_cache = StepCache.for_jax_cache(context)
+    if step_cache is not None:
+        step_cache.preload()  # overlaps the load of last run's step with building this one
     frame_ids = tuple(config.data.frame_ids)
     data = train_iterator(
         sequence_train_dataset(primary, day_source, batch_size=global_bs // jax.process_count(),
@@ -146,8 +152,6 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
                               disc_graphdef=disc_graphdef, disc_tx=disc_tx if prior else None,
                               day_graphdef=day_graphdef, schedule=schedule)
     step = make_parallel_step(lambda axis_name: step_fn, "jit", mesh)
-    context = run_context(config, steps_per_epoch=steps_per_epoch, total_steps=total,
-                          day_model=model_checkpoint.read_metadata(config.train.day_model) if prior else None)
     zero = jnp.zeros((), jnp.int32)
     state = EstimationState(step=zero, params=params, batch_stats=batch_stats, opt_state=tx.init(params),
                             disc_params=disc_params, disc_opt_state=disc_opt, pool=pool,
@@ -170,7 +174,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     try:
         state, stopped_at = run_loop(state=state, step_fn=step, data=data, mesh=mesh, ckpt=ckpt, log=log,
                                      total_steps=total, train_cfg=config.train, seed=config.seed,
-                                     on_eval=on_eval, step_cache=StepCache.for_jax_cache(context))
+                                     on_eval=on_eval, step_cache=step_cache)
     finally:
         ckpt.close()
     if stopped_at is not None:

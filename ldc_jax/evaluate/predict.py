@@ -67,15 +67,17 @@ def make_predictor(checkpoint_dir: str | Path, *,
     back); one program is compiled per batch shape, kept on disk beside JAX's cache when that
     is on (``ldc_jax.step_cache``).
     """
-    model = checkpoint.load_model(checkpoint_dir, size_policy="pad")
-    graphdef, params, batch_stats = functional.split_model(model, train=False)
     meta = checkpoint.read_metadata(checkpoint_dir)
     # The program depends on the network's structure and the TTA, not on the weights (arguments).
     context = json.dumps({"model": meta.get("model"), "model_config": meta.get("model_config"),
                           "size_policy": "pad", "flip_tta": flip_tta}, sort_keys=True)
+    cache = StepCache.for_jax_cache(context)
+    if cache is not None:
+        cache.preload()  # the program of the last image size, loading while the weights do
+    model = checkpoint.load_model(checkpoint_dir, size_policy="pad")
+    graphdef, params, batch_stats = functional.split_model(model, train=False)
     predict = CompiledPerSignature(
-        jax.jit(eval_loop.make_predict(functional.make_eval_forward(graphdef), flip_tta=flip_tta)),
-        StepCache.for_jax_cache(context))
+        jax.jit(eval_loop.make_predict(functional.make_eval_forward(graphdef), flip_tta=flip_tta)), cache)
     mesh = sharding.make_mesh(1)
 
     def run(rgb: np.ndarray, sparse: np.ndarray) -> np.ndarray:

@@ -23,6 +23,7 @@ from ldc_jax import sharding
 from ldc_jax.step_cache import StepCache
 from ldc_jax.train.checkpoint import TrainCheckpointer
 from ldc_jax.train.host_memory import trim_host_heap
+from ldc_jax.train.tensorboard import ScalarWriter
 
 
 class TrainingStopped(RuntimeError):
@@ -55,24 +56,14 @@ class Logger:
         self.active = jax.process_index() == 0
         self.path = workdir / "metrics.jsonl"
         self._file = open(self.path, "a") if self.active else None
-        self._tb = None
-        if self.active:
-            try:
-                from tensorboardX import SummaryWriter
-
-                self._tb = SummaryWriter(str(workdir / "tb"))
-            except ImportError:  # pragma: no cover - optional at run time
-                pass
+        self._tb = ScalarWriter(workdir / "tb") if self.active else None
 
     def write(self, record: dict) -> None:
         if self._file:
             self._file.write(json.dumps(record) + "\n")
             self._file.flush()
         if self._tb is not None:
-            for key, value in record.items():
-                if key != "step":
-                    self._tb.add_scalar(f"train/{key}", value, record["step"])
-            self._tb.flush()
+            self._tb.add_scalars({f"train/{k}": v for k, v in record.items() if k != "step"}, record["step"])
 
     def info(self, msg: str) -> None:
         if self.active:

@@ -62,11 +62,9 @@ def build(config: Any, *, mesh: jax.sharding.Mesh | None = None) -> Run:
     mesh = mesh or sharding.make_mesh(config.train.num_devices or None)
     mcfg = model_config(config)
     train_source = make_source(config.data, "train", seed=config.seed)
-    global_bs = config.train.batch_size
-    if global_bs % mesh.size:
-        raise ValueError(f"train.batch_size={global_bs} must be a multiple of the {mesh.size} devices")
-    steps_per_epoch = max(len(train_source) // global_bs, 1)
-    total = config.train.num_steps or config.train.epochs * steps_per_epoch
+    if config.train.batch_size % mesh.size:
+        raise ValueError(f"train.batch_size={config.train.batch_size} must be a multiple of the {mesh.size} devices")
+    steps_per_epoch, total = step_counts(config, train_source)
     tx, schedule = optim.make_optimizer(config.optim, steps_per_epoch)
     abstract = functional.abstract_model(mcfg)
     # Evaluation edge-pads any image size to the model's multiple and crops back, as predict does.
@@ -85,6 +83,25 @@ def build(config: Any, *, mesh: jax.sharding.Mesh | None = None) -> Run:
     predict = eval_loop.make_predict(functional.make_eval_forward(graphdef_eval), flip_tta=config.eval.flip_tta)
     return Run(mesh=mesh, model_config=mcfg, train_source=train_source, tx=tx, schedule=schedule,
                total_steps=total, steps_per_epoch=steps_per_epoch, step=step, predict=predict)
+
+
+def step_counts(config: Any, train_source: Source | None = None) -> tuple[int, int]:
+    """``(steps_per_epoch, total_steps)``: the schedule's counts, which follow the size of the
+    training set (``train_source``, made from ``config.data`` when not given)."""
+    if train_source is None:
+        train_source = make_source(config.data, "train", seed=config.seed)
+    steps_per_epoch = max(len(train_source) // config.train.batch_size, 1)
+    return steps_per_epoch, config.train.num_steps or config.train.epochs * steps_per_epoch
+
+
+def step_cache(config: Any) -> StepCache | None:
+    """The train step's ``StepCache`` (None when JAX's cache is off), already loading the step
+    that the same run last used, so that the load overlaps ``build`` and ``initial_state``."""
+    steps_per_epoch, total = step_counts(config)
+    cache = StepCache.for_jax_cache(run_context(config, steps_per_epoch=steps_per_epoch, total_steps=total))
+    if cache is not None:
+        cache.preload()
+    return cache
 
 
 def initial_state(config: Any, run: Run) -> ts.TrainState:
@@ -111,6 +128,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     log.info(f"process {jax.process_index()}/{jax.process_count()}, devices {jax.device_count()}")
     if jax.process_index() == 0:
         (workdir / "config.json").write_text(config.to_json(indent=2))
+    steps = step_cache(config)
     run = build(config)
     mesh = run.mesh
     local_bs = config.train.batch_size // jax.process_count()
@@ -138,8 +156,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
         state, stopped_at = run_loop(
             state=state, step_fn=run.step, data=data, mesh=mesh, ckpt=ckpt, log=log,
             total_steps=run.total_steps, train_cfg=config.train, seed=config.seed, on_eval=on_eval,
-            step_cache=StepCache.for_jax_cache(
-                run_context(config, steps_per_epoch=run.steps_per_epoch, total_steps=run.total_steps)),
+            step_cache=steps,
         )
     finally:
         ckpt.close()
