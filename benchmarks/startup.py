@@ -16,7 +16,9 @@ images, which compiles too).
 sharing one cache directory) into imports, ``build``, ``initial_state``, the first
 batch, tracing and lowering, compiling (a cache hit when warm) and the first run; a third
 process loads the compiled step from the step cache (``ldc_jax.step_cache``, what
-``train.py`` does), which skips tracing and lowering: its "compile" is the load.
+``train.py`` does), which skips tracing and lowering; as in ``train.py``, the load starts
+in a background thread before ``build``, so its "compile" is the rest of the load that
+``build`` and ``initial_state`` did not cover.
 """
 
 from __future__ import annotations
@@ -100,6 +102,9 @@ from ldc_jax.data.pipeline import TrainAugment, train_dataset
 from ldc_jax.train.run import build, initial_state
 from ldc_jax.step_cache import StepCache
 marks = {{"imports": time.perf_counter()}}
+steps = StepCache(sys.argv[1], "phases")
+if {from_step_cache}:
+    steps.preload()  # as train.py does: the load overlaps build and initial_state
 config = cfg_module.get_config()
 run = build(config); marks["build"] = time.perf_counter()
 state = initial_state(config, run); jax.block_until_ready(state); marks["initial_state"] = time.perf_counter()
@@ -107,7 +112,6 @@ data = train_dataset(run.train_source, batch_size=config.train.batch_size,
                      augment=TrainAugment(config.data.crop_height, config.data.crop_width), seed=0)
 batch = sharding.global_batch(run.mesh, data[0]); marks["first_batch"] = time.perf_counter()
 args = (state, batch, jax.random.key(0))
-steps = StepCache(sys.argv[1], "phases")
 if {from_step_cache}:
     marks["trace_and_lower"] = time.perf_counter()  # skipped: the step comes from the step cache
     compiled = steps.compile(run.step, *args); marks["compile"] = time.perf_counter()

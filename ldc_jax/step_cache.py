@@ -19,8 +19,10 @@ Anything else that changed the traced program would make a stale entry; nothing 
 in the package reads its environment. The files live in ``<JAX's cache directory>/
 ldc_jax_steps``, so the cache is on exactly when JAX's is (each command's
 ``--nocompile_cache`` turns both off); the ``MAX_ENTRIES`` used last are kept. Only a
-step XLA compiled is stored, not one JAX's cache supplied. An entry that fails to load is
-compiled again and replaced. Only single-process runs use it.
+step XLA compiled in this process is stored: not one that JAX's persistent cache supplied,
+nor one that JAX's in-memory cache answered unless every earlier executable of that name
+was XLA's (``_CompileOrigins``). An entry that fails to load is compiled again and
+replaced. Only single-process runs use it.
 
 Loading a large step takes seconds too (XLA:CPU rebuilds its thunks from the
 serialised form). ``preload`` starts it in a background thread before the arguments
@@ -116,22 +118,63 @@ def run_context(config: Any, **extra: Any) -> str:
 
 
 _JAX_CACHE_HIT = "/jax/compilation_cache/cache_hits"
+_BACKEND_COMPILE = "/jax/core/compile/backend_compile_duration"  # jax._src.dispatch.BACKEND_COMPILE_EVENT
 
 
-def _compile_noting_jax_cache_hits(step_fn: Callable[..., Any], args: tuple) -> tuple[Any, bool]:
-    """``step_fn.lower(*args).compile()``, and whether JAX's persistent cache supplied it."""
-    hits = []
+class _CompileOrigins:
+    """Where this process's executables came from, by function name: ``"compiled"`` by XLA, or
+    ``"jax cache"`` (JAX's persistent cache). JAX records a cache hit inside the backend-compile
+    event it belongs to, so the hit seen last marks the next backend compile."""
+
+    def __init__(self) -> None:
+        self.by_name: dict[str, set[str]] = {}
+        self._hit = False
+
+    def of(self, name: str) -> set[str]:
+        """The origins of the executables of ``name``, which JAX names ``jit(name)`` and the like."""
+        return set().union(*(origins for fun, origins in self.by_name.items()
+                             if fun == name or fun.endswith(f"({name})")))
+
+    def on_event(self, event: str, **kwargs: Any) -> None:
+        if event == _JAX_CACHE_HIT:
+            self._hit = True
+
+    def on_duration(self, event: str, duration: float, **kwargs: Any) -> None:
+        if event == _BACKEND_COMPILE:
+            self.by_name.setdefault(kwargs.get("fun_name", ""), set()).add("jax cache" if self._hit else "compiled")
+            self._hit = False
+
+
+_ORIGINS = _CompileOrigins()
+jax.monitoring.register_event_listener(_ORIGINS.on_event)
+jax.monitoring.register_event_duration_secs_listener(_ORIGINS.on_duration)
+
+
+def _compile_noting_origin(step_fn: Callable[..., Any], name: str, args: tuple) -> tuple[Any, bool]:
+    """``step_fn.lower(*args).compile()``, and whether XLA compiled it in this process.
+
+    Not when JAX's persistent cache supplied the executable: a cache-hit event during the
+    compile. JAX's in-memory cache answers a repeated compile with no event at all; that
+    executable counts as compiled only if every earlier compile of a function of that name,
+    since this module was imported, was XLA's."""
+    events = set()
 
     def listen(event: str, **kwargs: Any) -> None:
-        if event == _JAX_CACHE_HIT:
-            hits.append(event)
+        events.add(event)
+
+    def listen_duration(event: str, duration: float, **kwargs: Any) -> None:
+        events.add(event)
 
     jax.monitoring.register_event_listener(listen)
+    jax.monitoring.register_event_duration_secs_listener(listen_duration)
     try:
         compiled = step_fn.lower(*args).compile()
     finally:
         jax.monitoring.unregister_event_listener(listen)
-    return compiled, bool(hits)
+        jax.monitoring.unregister_event_duration_listener(listen_duration)
+    if _BACKEND_COMPILE in events:
+        return compiled, _JAX_CACHE_HIT not in events
+    return compiled, _ORIGINS.of(name) == {"compiled"}
 
 
 def _load(path: Path) -> Callable[..., Any]:
@@ -232,12 +275,12 @@ class StepCache:
             except Exception as e:  # a truncated or incompatible entry: compile it again
                 print(f"ldc_jax: the cached step {path} did not load ({type(e).__name__}: {e}); compiling it",
                       flush=True)
-        compiled, from_jax_cache = _compile_noting_jax_cache_hits(step_fn, args)
+        compiled, fresh = _compile_noting_origin(step_fn, name, args)
         self.last_hit = False
-        if from_jax_cache:
+        if not fresh:
             # An executable that JAX loaded from its own cache serialises without some of its
             # kernels (jaxlib 0.10.2 on XLA:CPU: "Function ... not found" when the copy runs),
-            # so only a freshly compiled step is stored.
+            # so only a step XLA compiled here is stored.
             return compiled
         try:
             self._write(path, pickle.dumps(serialize_executable.serialize(compiled)))

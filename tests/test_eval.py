@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import subprocess
 import sys
@@ -100,6 +101,35 @@ def test_evaluation_is_deterministic(tmp_path):
     second = eval_loop.evaluate(run.predict, state.params, state.batch_stats, source, out_dir=tmp_path / "b", **kw)
     assert first["per_image"] == second["per_image"] and len(first["per_image"]) == 4
     assert (tmp_path / "a" / "metrics.json").read_text() == (tmp_path / "b" / "metrics.json").read_text()
+
+
+def test_evaluation_through_the_step_cache_loads_its_program_and_scores_the_same(tmp_path, monkeypatch):
+    from ldc_jax import step_cache
+    from ldc_jax.data.sources import make_source
+    from ldc_jax.step_cache import StepCache
+
+    config = tiny.get_config()
+    run = build(config)
+    state = initial_state(config, run)
+    source = make_source(config.data, "test", seed=config.seed)
+    kw = dict(batch_size=3, mesh=run.mesh, num_panels=0, log=lambda _: None)
+    context = eval_loop.predict_context("ldcnet", dataclasses.asdict(run.model_config), flip_tta=False)
+    keep = jax.config.jax_enable_compilation_cache
+    # A program from JAX's persistent cache is not stored, so this test compiles its own.
+    jax.config.update("jax_enable_compilation_cache", False)
+    jax.clear_caches()
+    monkeypatch.setattr(step_cache._ORIGINS, "by_name", {})  # earlier tests' programs of the same name
+    try:
+        plain = eval_loop.evaluate(run.predict, state.params, state.batch_stats, source, **kw)
+        for hit in (False, True):  # a new cache object each time: the second run reads the first's file
+            cache = StepCache(tmp_path / "steps", context)
+            got = eval_loop.evaluate(run.predict, state.params, state.batch_stats, source, step_cache=cache, **kw)
+            assert cache.last_hit is hit and cache.last_path.name.startswith("predict-")
+            assert got["per_image"] == plain["per_image"]
+    finally:
+        jax.config.update("jax_enable_compilation_cache", keep)
+    other = eval_loop.predict_context("ldcnet", dataclasses.asdict(run.model_config), flip_tta=True)
+    assert StepCache(tmp_path / "steps", other).key("predict", ()) != cache.key("predict", ())
 
 
 def test_evaluation_scores_the_illumination_of_every_real_sample(tmp_path):

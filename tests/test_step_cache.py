@@ -13,6 +13,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from configs import tiny
 from ldc_jax import step_cache
@@ -160,9 +161,15 @@ def test_the_run_context_holds_the_config_and_the_extras():
     assert run_context(config, steps_per_epoch=8) != base
 
 
+def record_a_jax_cache_hit(name: str = "jit(toy_step)") -> None:
+    """The events JAX records when its persistent cache supplies an executable: a cache hit,
+    inside the backend compile it answers."""
+    jax.monitoring.record_event("/jax/compilation_cache/cache_hits")
+    jax.monitoring.record_event_duration_secs("/jax/core/compile/backend_compile_duration", 0.01, fun_name=name)
+
+
 class FromJaxCache:
-    """``toy_step`` as if JAX's persistent cache had supplied its executable: its compile
-    records the event JAX records on a cache hit."""
+    """``toy_step`` as if JAX's persistent cache had supplied its executable."""
 
     __name__ = "toy_step"
 
@@ -171,10 +178,17 @@ class FromJaxCache:
 
         class Lowered:
             def compile(self):
-                jax.monitoring.record_event("/jax/compilation_cache/cache_hits")
+                record_a_jax_cache_hit()
                 return lowered.compile()
 
         return Lowered()
+
+
+@pytest.fixture
+def origins(monkeypatch):
+    """``step_cache``'s record of where executables came from, restored after the test."""
+    monkeypatch.setattr(step_cache._ORIGINS, "by_name", {k: set(v) for k, v in step_cache._ORIGINS.by_name.items()})
+    return step_cache._ORIGINS
 
 
 def _loads_by_thread(monkeypatch) -> list[str]:
@@ -250,13 +264,32 @@ def test_pruning_drops_pointers_to_deleted_entries(tmp_path):
     assert [p.name for p in tmp_path.glob("*.last")] == [f"{b.context_key()}.last"]
 
 
-def test_a_step_that_jax_cache_supplied_is_not_stored(tmp_path):
+def test_a_step_that_jax_cache_supplied_is_not_stored(tmp_path, origins):
     cache = StepCache(tmp_path, "ctx")
     got = run_once(cache.compile(FromJaxCache(), *toy_args()))
     assert cache.last_hit is False and not list(tmp_path.iterdir())
     jax.tree.map(np.testing.assert_array_equal, got, run_once(toy_step.lower(*toy_args()).compile()))
-    cache.compile(toy_step, *toy_args())  # a real compile of the same step is stored, under the same key
+    # JAX's in-memory cache now answers toy_step with no event, and toy_step has come from
+    # JAX's persistent cache in this process: that answer is not stored either.
+    cache.compile(toy_step, *toy_args())
+    assert cache.last_hit is False and not list(tmp_path.iterdir())
+    # A step XLA compiled is stored, under the same key.
+    origins.by_name.clear()
+    jax.clear_caches()
+    cache.compile(toy_step, *toy_args())
+    assert _entries(tmp_path) == [cache.last_path.name] and origins.of("toy_step") == {"compiled"}
+    # And once compiled by XLA, a repeat from the in-memory cache is stored too.
+    cache.last_path.unlink()
+    cache.compile(toy_step, *toy_args())
     assert _entries(tmp_path) == [cache.last_path.name]
+
+
+def test_an_in_memory_repeat_of_an_unknown_origin_is_not_stored(tmp_path, origins):
+    run_once(toy_step.lower(*toy_args(rows=6)).compile(), rows=6)
+    origins.by_name.clear()  # as if compiled before step_cache was imported
+    cache = StepCache(tmp_path, "ctx")
+    cache.compile(toy_step, *toy_args(rows=6))
+    assert cache.last_hit is False and not list(tmp_path.iterdir())
 
 
 def test_a_directory_that_cannot_be_written_costs_only_the_cache(tmp_path, capsys):
@@ -296,13 +329,18 @@ def _losses(work: Path) -> list[float]:
 def test_train_py_reuses_its_step_in_a_new_workdir_with_the_same_losses(tmp_path):
     xdg = tmp_path / "xdg"
     out = _train(tmp_path / "a", xdg)
-    assert len(_entries(xdg / "ldc_jax" / "jax" / SUBDIRECTORY)) == 1 and "train step loaded" not in out
+    steps = xdg / "ldc_jax" / "jax" / SUBDIRECTORY
+    assert [name.split("-")[0] for name in _entries(steps)] == ["predict", "train_step"]  # eval's program too
+    assert "train step loaded" not in out
     out = _train(tmp_path / "b", xdg)
     assert "train step loaded from" in out
     assert _losses(tmp_path / "b") == _losses(tmp_path / "a")
-    out = _train(tmp_path / "c", xdg, "--config.optim.lr=0.003")  # another config: another program
+    # The same weights through the loaded evaluation program: the same scores.
+    assert (tmp_path / "b" / "eval" / "metrics.json").read_text() == (tmp_path / "a" / "eval" / "metrics.json").read_text()
+    assert len(_entries(steps)) == 2
+    out = _train(tmp_path / "c", xdg, "--config.optim.lr=0.003")  # another config: another train step
     assert "train step loaded" not in out
-    assert len(_entries(xdg / "ldc_jax" / "jax" / SUBDIRECTORY)) == 2
+    assert len(_entries(steps)) == 3  # and the same evaluation program
     assert _losses(tmp_path / "c")[0] == _losses(tmp_path / "a")[0]  # same start, other update
     assert _losses(tmp_path / "c")[1] != _losses(tmp_path / "a")[1]
     # Without its entry, the step comes from JAX's cache, and that copy must not be stored:

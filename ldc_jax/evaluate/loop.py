@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,7 @@ from ldc_jax.metrics.illumination import (
     map_percentiles,
     mean_illumination_metrics,
 )
+from ldc_jax.step_cache import CompiledPerSignature, StepCache
 
 
 def make_predict(forward: Callable, *, flip_tta: bool) -> Callable:
@@ -45,6 +46,14 @@ def make_predict(forward: Callable, *, flip_tta: bool) -> Callable:
         return {k: out[k] for k in ("depth", "illumination", "enhanced")}
 
     return predict
+
+
+def predict_context(model: str | None, model_config: Mapping[str, Any] | None, *, flip_tta: bool) -> str:
+    """What ``make_predict``'s program depends on besides its arguments, as a ``StepCache``
+    context: the network's kind and config, run with ``size_policy="pad"``, and the TTA (not the
+    weights, which are arguments)."""
+    return json.dumps({"model": model, "model_config": dict(model_config) if model_config is not None else None,
+                       "size_policy": "pad", "flip_tta": flip_tta}, sort_keys=True)
 
 
 def markdown(result: dict) -> str:
@@ -71,6 +80,7 @@ def evaluate(
     bright_threshold: float = 0.9,
     illumination: bool = True,
     log: Callable[[str], None] = print,
+    step_cache: StepCache | None = None,
 ) -> dict:
     """Metrics of ``predict`` over ``source`` (optionally writing files under ``out_dir``).
 
@@ -80,12 +90,13 @@ def evaluate(
     that per-image NumPy work (a blur and two rankings of H x W values).
     Writes ``metrics.json``, ``metrics.md``, ``pred/<name>.png`` (16-bit, metres x 256),
     ``pred_color/<name>.png`` and ``panels/<name>.png`` for the first ``num_panels`` samples.
+    ``step_cache`` (``predict_context``'s) keeps the compiled ``predict`` on disk for the next run.
     """
     if max_samples:
         source = _Head(source, max_samples)
     if batch_size % mesh.size:
         raise ValueError(f"eval batch size {batch_size} must be a multiple of the {mesh.size} devices")
-    jitted = jax.jit(predict)
+    jitted = CompiledPerSignature(jax.jit(predict), step_cache)
     metrics = DepthMetrics(dark_threshold=dark_threshold, bright_threshold=bright_threshold)
     out_dir = Path(out_dir) if out_dir is not None else None
     written_panels = 0

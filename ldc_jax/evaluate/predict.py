@@ -32,7 +32,6 @@ or the checkpoint are unusable (one line, nothing written).
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -68,10 +67,8 @@ def make_predictor(checkpoint_dir: str | Path, *,
     is on (``ldc_jax.step_cache``).
     """
     meta = checkpoint.read_metadata(checkpoint_dir)
-    # The program depends on the network's structure and the TTA, not on the weights (arguments).
-    context = json.dumps({"model": meta.get("model"), "model_config": meta.get("model_config"),
-                          "size_policy": "pad", "flip_tta": flip_tta}, sort_keys=True)
-    cache = StepCache.for_jax_cache(context)
+    cache = StepCache.for_jax_cache(
+        eval_loop.predict_context(meta.get("model"), meta.get("model_config"), flip_tta=flip_tta))
     if cache is not None:
         cache.preload()  # the program of the last image size, loading while the weights do
     model = checkpoint.load_model(checkpoint_dir, size_policy="pad")

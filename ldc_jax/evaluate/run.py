@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,7 @@ from ldc_jax.evaluate import report
 from ldc_jax.evaluate.report import json_safe
 from ldc_jax.metrics.depth import DepthMetrics
 from ldc_jax.models import checkpoint, functional
+from ldc_jax.step_cache import StepCache
 
 
 def evaluate_baselines(config: Any, source: Any) -> dict[str, dict]:
@@ -55,6 +57,8 @@ def evaluate_checkpoint(config: Any, checkpoint_dir: str | Path, out_dir: str | 
     results = {name: eval_loop.evaluate(
         predict, params, batch_stats, source, batch_size=config.eval.batch_size, mesh=mesh,
         out_dir=out_dir, num_panels=config.eval.num_panels, max_samples=config.eval.max_samples, **kw,
+        step_cache=StepCache.for_jax_cache(eval_loop.predict_context(
+            "ldcnet", dataclasses.asdict(model.config), flip_tta=config.eval.flip_tta)),
     )}
     if baseline:
         results.update(evaluate_baselines(config, source))

@@ -204,6 +204,8 @@ def evaluate_state(config: Any, run: Run, state: ts.TrainState, out_dir: Path, l
         num_panels=config.eval.num_panels, max_samples=config.eval.max_samples,
         dark_threshold=config.eval.dark_threshold, bright_threshold=config.eval.bright_threshold,
         illumination=config.eval.get("illumination", True), log=log.info,
+        step_cache=StepCache.for_jax_cache(eval_loop.predict_context(
+            "ldcnet", dataclasses.asdict(run.model_config), flip_tta=config.eval.flip_tta)),
     )
     pm = result["per_image_mean"]
     log.info(f"eval ({len(source)} images): RMSE {pm['rmse']:.3f} m, MAE {pm['mae']:.3f} m")
