@@ -336,7 +336,8 @@ def test_train_py_reuses_its_step_in_a_new_workdir_with_the_same_losses(tmp_path
     assert "train step loaded from" in out
     assert _losses(tmp_path / "b") == _losses(tmp_path / "a")
     # The same weights through the loaded evaluation program: the same scores.
-    assert (tmp_path / "b" / "eval" / "metrics.json").read_text() == (tmp_path / "a" / "eval" / "metrics.json").read_text()
+    eval_a, eval_b = ((tmp_path / run / "eval" / "metrics.json").read_text() for run in "ab")
+    assert eval_b == eval_a
     assert len(_entries(steps)) == 2
     out = _train(tmp_path / "c", xdg, "--config.optim.lr=0.003")  # another config: another train step
     assert "train step loaded" not in out
