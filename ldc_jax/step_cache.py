@@ -183,11 +183,13 @@ def _load(path: Path) -> Callable[..., Any]:
 
 
 class _PendingLoad:
-    """``_load(path)`` in a daemon thread; ``result()`` waits for it and returns or raises."""
+    """``_load(path)`` in a thread; ``result()`` waits for it and returns or raises. Not a daemon
+    thread: a process that stops early waits for the load to finish rather than tearing XLA
+    down under it."""
 
     def __init__(self, path: Path):
         self.path = path
-        self._thread = threading.Thread(target=self._run, name=f"load {path.name}", daemon=True)
+        self._thread = threading.Thread(target=self._run, name=f"load {path.name}")
         self._value: Callable[..., Any] | None = None
         self._error: BaseException | None = None
 
@@ -268,13 +270,17 @@ class StepCache:
         if pending is not None or path.exists():
             try:
                 compiled = pending.result() if pending is not None else _load(path)
-                self.last_hit = True
-                os.utime(path)  # last used now: what the pruning keeps
-                self._note_last_used(path)
-                return compiled
             except Exception as e:  # a truncated or incompatible entry: compile it again
                 print(f"ldc_jax: the cached step {path} did not load ({type(e).__name__}: {e}); compiling it",
                       flush=True)
+            else:
+                self.last_hit = True
+                try:
+                    os.utime(path)  # last used now: what the pruning keeps
+                except OSError:  # another process pruned it since: this run has its step all the same
+                    pass
+                self._note_last_used(path)
+                return compiled
         compiled, fresh = _compile_noting_origin(step_fn, name, args)
         self.last_hit = False
         if not fresh:
