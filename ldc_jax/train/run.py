@@ -94,7 +94,7 @@ def step_counts(config: Any, train_source: Source | None = None) -> tuple[int, i
     return steps_per_epoch, config.train.num_steps or config.train.epochs * steps_per_epoch
 
 
-def step_cache(config: Any) -> StepCache | None:
+def train_step_cache(config: Any) -> StepCache | None:
     """The train step's ``StepCache`` (None when JAX's cache is off), already loading the step
     that the same run last used, so that the load overlaps ``build`` and ``initial_state``."""
     steps_per_epoch, total = step_counts(config)
@@ -128,7 +128,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     log.info(f"process {jax.process_index()}/{jax.process_count()}, devices {jax.device_count()}")
     if jax.process_index() == 0:
         (workdir / "config.json").write_text(config.to_json(indent=2))
-    steps = step_cache(config)
+    steps = train_step_cache(config)
     run = build(config)
     mesh = run.mesh
     local_bs = config.train.batch_size // jax.process_count()
