@@ -57,11 +57,13 @@ class Run:
     predict: Callable  # (params, batch_stats, batch) -> outputs, eval mode
 
 
-def build(config: Any, *, mesh: jax.sharding.Mesh | None = None) -> Run:
-    """Everything a run needs, without running it: mesh, sources, optimiser, step functions."""
+def build(config: Any, *, mesh: jax.sharding.Mesh | None = None, train_source: Source | None = None) -> Run:
+    """Everything a run needs, without running it: mesh, sources (``train_source``, when the
+    caller has made it already), optimiser, step functions."""
     mesh = mesh or sharding.make_mesh(config.train.num_devices or None)
     mcfg = model_config(config)
-    train_source = make_source(config.data, "train", seed=config.seed)
+    if train_source is None:
+        train_source = make_source(config.data, "train", seed=config.seed)
     if config.train.batch_size % mesh.size:
         raise ValueError(f"train.batch_size={config.train.batch_size} must be a multiple of the {mesh.size} devices")
     steps_per_epoch, total = step_counts(config, train_source)
@@ -85,19 +87,17 @@ def build(config: Any, *, mesh: jax.sharding.Mesh | None = None) -> Run:
                total_steps=total, steps_per_epoch=steps_per_epoch, step=step, predict=predict)
 
 
-def step_counts(config: Any, train_source: Source | None = None) -> tuple[int, int]:
+def step_counts(config: Any, train_source: Source) -> tuple[int, int]:
     """``(steps_per_epoch, total_steps)``: the schedule's counts, which follow the size of the
-    training set (``train_source``, made from ``config.data`` when not given)."""
-    if train_source is None:
-        train_source = make_source(config.data, "train", seed=config.seed)
+    training set."""
     steps_per_epoch = max(len(train_source) // config.train.batch_size, 1)
     return steps_per_epoch, config.train.num_steps or config.train.epochs * steps_per_epoch
 
 
-def train_step_cache(config: Any) -> StepCache | None:
+def train_step_cache(config: Any, train_source: Source) -> StepCache | None:
     """The train step's ``StepCache`` (None when JAX's cache is off), already loading the step
     that the same run last used, so that the load overlaps ``build`` and ``initial_state``."""
-    steps_per_epoch, total = step_counts(config)
+    steps_per_epoch, total = step_counts(config, train_source)
     cache = StepCache.for_jax_cache(run_context(config, steps_per_epoch=steps_per_epoch, total_steps=total))
     if cache is not None:
         cache.preload()
@@ -128,8 +128,9 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     log.info(f"process {jax.process_index()}/{jax.process_count()}, devices {jax.device_count()}")
     if jax.process_index() == 0:
         (workdir / "config.json").write_text(config.to_json(indent=2))
-    steps = train_step_cache(config)
-    run = build(config)
+    train_source = make_source(config.data, "train", seed=config.seed)
+    steps = train_step_cache(config, train_source)
+    run = build(config, train_source=train_source)
     mesh = run.mesh
     local_bs = config.train.batch_size // jax.process_count()
     augment = TrainAugment(config.data.crop_height, config.data.crop_width, config.data.flip, config.data.jitter)
