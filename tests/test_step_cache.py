@@ -209,16 +209,18 @@ def test_preload_loads_the_context_last_entry_in_a_thread_and_compile_takes_it(t
     threads = _loads_by_thread(monkeypatch)
     cache = StepCache(tmp_path, "ctx")
     cache.preload()  # rows=2 was used last: that entry loads before any arguments exist
-    assert len(threads) == 1 and threads[0].startswith("load toy_step-")
     got = run_once(cache.compile(toy_step, *toy_args(rows=2)), rows=2)
-    assert cache.last_hit and threads == [threads[0]]  # taken from the thread, not loaded again
+    # Loaded once, in the preload's thread, and taken from it.
+    assert cache.last_hit and len(threads) == 1 and threads[0].startswith("load toy_step-")
     jax.tree.map(np.testing.assert_array_equal, got, expected)
     # rows=3 is a hit too, loaded in the caller's thread, and becomes the context's last entry.
     cache.compile(toy_step, *toy_args(rows=3))
     assert cache.last_hit and threads[1] == "MainThread"
-    StepCache(tmp_path, "ctx").preload()
-    assert len(threads) == 3 and threads[2] != "MainThread"
     assert (tmp_path / f"{cache.context_key()}.last").read_text() == cache.last_path.name
+    again = StepCache(tmp_path, "ctx")
+    again.preload()
+    again.compile(toy_step, *toy_args(rows=3))
+    assert again.last_hit and len(threads) == 3 and threads[2].startswith("load toy_step-")
 
 
 def test_a_preload_that_misses_leaves_compile_as_it_was(tmp_path, monkeypatch):
@@ -237,6 +239,9 @@ def test_a_preload_that_misses_leaves_compile_as_it_was(tmp_path, monkeypatch):
     pointer = tmp_path / f"{first.context_key()}.last"
     assert pointer.read_text() == cache.last_path.name  # the rows=4 step, stored just now
     cache.last_path.unlink()
+    for thread in threading.enumerate():  # the unused preload of rows=2 ends before the count restarts
+        if thread.name.startswith("load "):
+            thread.join()
     threads.clear()
     StepCache(tmp_path, "ctx").preload()
     pointer.write_text("../outside.pkl")
