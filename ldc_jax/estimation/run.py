@@ -38,7 +38,7 @@ from ldc_jax.estimation.train_step import EstimationState, make_optimizers, make
 from ldc_jax.models import checkpoint as model_checkpoint
 from ldc_jax.step_cache import StepCache, run_context
 from ldc_jax.train.checkpoint import TrainCheckpointer
-from ldc_jax.train.loop import Logger, run_loop
+from ldc_jax.train.loop import Logger, run_loop, step_counts
 from ldc_jax.train.parallel import make_parallel_step
 
 STAGES = ("day", "mono", "night")
@@ -115,8 +115,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     global_bs = config.train.batch_size
     if global_bs % mesh.size:
         raise ValueError(f"train.batch_size={global_bs} must be a multiple of the {mesh.size} devices")
-    steps_per_epoch = max(len(primary) // global_bs, 1)
-    total = config.train.num_steps or config.train.epochs * steps_per_epoch
+    steps_per_epoch, total = step_counts(config, primary)
     context = run_context(config, steps_per_epoch=steps_per_epoch, total_steps=total,
                           day_model=model_checkpoint.read_metadata(config.train.day_model)
                           if prior and config.train.day_model else None)

@@ -30,6 +30,13 @@ class TrainingStopped(RuntimeError):
     """Training gave up (e.g. too many consecutive non-finite updates)."""
 
 
+def step_counts(config: Any, train_source: Any) -> tuple[int, int]:
+    """``(steps_per_epoch, total_steps)`` of ``config.train`` (``batch_size`` global, ``num_steps``,
+    ``epochs``) over a training set of ``len(train_source)`` samples."""
+    steps_per_epoch = max(len(train_source) // config.train.batch_size, 1)
+    return steps_per_epoch, config.train.num_steps or config.train.epochs * steps_per_epoch
+
+
 def compile_step(step_fn: Callable[..., Any], *args: Any, cache: StepCache | None = None) -> Callable[..., Any]:
     """``step_fn`` compiled ahead of time for ``args`` (a jitted function's ``lower(...).compile()``,
     or loaded from ``cache`` when an earlier run compiled the same step), then the compiler's

@@ -32,7 +32,12 @@ from ldc_jax.train import optim
 from ldc_jax.train import step as ts
 from ldc_jax.train.checkpoint import TrainCheckpointer
 from ldc_jax.train.compiler import parse_compiler_options
-from ldc_jax.train.loop import Logger, TrainingStopped, run_loop  # noqa: F401 (TrainingStopped: re-export)
+from ldc_jax.train.loop import (
+    Logger,
+    TrainingStopped,  # noqa: F401 (a re-export)
+    run_loop,
+    step_counts,
+)
 from ldc_jax.train.parallel import make_parallel_step
 
 
@@ -85,13 +90,6 @@ def build(config: Any, *, mesh: jax.sharding.Mesh | None = None, train_source: S
     predict = eval_loop.make_predict(functional.make_eval_forward(graphdef_eval), flip_tta=config.eval.flip_tta)
     return Run(mesh=mesh, model_config=mcfg, train_source=train_source, tx=tx, schedule=schedule,
                total_steps=total, steps_per_epoch=steps_per_epoch, step=step, predict=predict)
-
-
-def step_counts(config: Any, train_source: Source) -> tuple[int, int]:
-    """``(steps_per_epoch, total_steps)``: the schedule's counts, which follow the size of the
-    training set."""
-    steps_per_epoch = max(len(train_source) // config.train.batch_size, 1)
-    return steps_per_epoch, config.train.num_steps or config.train.epochs * steps_per_epoch
 
 
 def train_step_cache(config: Any, train_source: Source) -> StepCache | None:
