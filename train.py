@@ -37,15 +37,18 @@ def main(argv: list[str]) -> None:
         )
     # Imported after flag parsing, so that --help and a bad flag answer before JAX starts up.
     from ldc_jax.compile_cache import enable_compilation_cache  # noqa: PLC0415
+    from ldc_jax.step_cache import preload_for  # noqa: PLC0415
+
+    enable_compilation_cache(_CACHE.value)
+    # The step this config compiled last loads in the background while the trainer is imported.
+    step_cache = preload_for(_CONFIG.value)
     if _CONFIG.value.get("task", "completion") == "estimation":
         from ldc_jax.estimation.run import train_and_evaluate  # noqa: PLC0415
     else:
         from ldc_jax.train.run import train_and_evaluate  # noqa: PLC0415
 
-    enable_compilation_cache(_CACHE.value)
-
     with input_errors_in_one_line("train.py"):
-        train_and_evaluate(_CONFIG.value, _WORKDIR.value)
+        train_and_evaluate(_CONFIG.value, _WORKDIR.value, step_cache=step_cache)
 
 
 if __name__ == "__main__":

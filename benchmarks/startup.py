@@ -17,8 +17,8 @@ sharing one cache directory) into imports, ``build``, ``initial_state``, the fir
 batch, tracing and lowering, compiling (a cache hit when warm) and the first run; a third
 process loads the compiled step from the step cache (``ldc_jax.step_cache``, what
 ``train.py`` does), which skips tracing and lowering; as in ``train.py``, the load starts
-in a background thread before ``build``, so its "compile" is the rest of the load that
-``build`` and ``initial_state`` did not cover.
+in a background thread before the trainer's imports, so its "compile" is the rest of the
+load that those imports, ``build`` and ``initial_state`` did not cover.
 """
 
 from __future__ import annotations
@@ -97,14 +97,14 @@ import json, sys, time
 t0 = time.perf_counter()
 import jax
 from configs import {module} as cfg_module
+from ldc_jax.step_cache import StepCache
+steps = StepCache(sys.argv[1], "phases")
+if {from_step_cache}:
+    steps.preload()  # as train.py does: the load overlaps the trainer's imports, build and initial_state
 from ldc_jax import sharding
 from ldc_jax.data.pipeline import TrainAugment, train_dataset
 from ldc_jax.train.run import build, initial_state
-from ldc_jax.step_cache import StepCache
 marks = {{"imports": time.perf_counter()}}
-steps = StepCache(sys.argv[1], "phases")
-if {from_step_cache}:
-    steps.preload()  # as train.py does: the load overlaps build and initial_state
 config = cfg_module.get_config()
 run = build(config); marks["build"] = time.perf_counter()
 state = initial_state(config, run); jax.block_until_ready(state); marks["initial_state"] = time.perf_counter()

@@ -26,14 +26,17 @@ replaced. Only single-process runs use it.
 
 Loading a large step takes seconds too (XLA:CPU rebuilds its thunks from the
 serialised form). ``preload`` starts it in a background thread before the arguments
-exist, from a small file per context (``<context key>.last``) that names the entry the
-context used last; ``compile`` takes that load only when the whole key matches.
+exist, from a small file per config (``<family key>.last``, the family being the context
+before the run's data adds to it) that names the entry the config used last; ``compile``
+takes that load only when the whole key matches. ``preload_for(config)`` starts it as
+soon as the config is known, and ``for_context`` hands the load to the run's own cache.
 """
 
 from __future__ import annotations
 
 import hashlib
 import importlib.metadata
+import io
 import json
 import os
 import pickle
@@ -177,9 +180,35 @@ def _compile_noting_origin(step_fn: Callable[..., Any], name: str, args: tuple) 
     return compiled, _ORIGINS.of(name) == {"compiled"}
 
 
+def _context_digest(context: str) -> str:
+    blob = json.dumps({"context": context, "environment": environment()}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+# The first half of ``serialize_executable.deserialize_and_load`` (private; ``_load`` falls back
+# on the public function where a jax lacks it).
+_UNPICKLER = getattr(serialize_executable, "_JaxPjrtUnpickler", None)
+
+
+def _dump(compiled: Any) -> bytes:
+    """An entry's bytes: the serialised executable, and apart from it the pickled pytree
+    structures of its arguments and outputs."""
+    payload, in_tree, out_tree = serialize_executable.serialize(compiled)
+    return pickle.dumps((payload, pickle.dumps((in_tree, out_tree))))
+
+
 def _load(path: Path) -> Callable[..., Any]:
-    payload, in_tree, out_tree = pickle.loads(path.read_bytes())
-    return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+    payload, trees = pickle.loads(path.read_bytes())
+    # ``deserialize_and_load`` wants the trees first, and unpickling them imports their classes
+    # (flax, optax, the train state's), which a caller's main thread is importing at the same
+    # time, so a preload would wait for those imports before XLA starts. Its first part, XLA
+    # rebuilding the executable, needs no trees and runs without the GIL: it goes first.
+    if _UNPICKLER is None:  # a jax without it: the public function, in its own order
+        return serialize_executable.deserialize_and_load(payload, *pickle.loads(trees))
+    backend = jax.devices()[0].client
+    unloaded, args_info_flat, no_kwargs = _UNPICKLER(io.BytesIO(payload), backend, backend.devices()).load()
+    in_tree, out_tree = pickle.loads(trees)
+    return jax.stages.Compiled(unloaded.load(), [], in_tree.unflatten(args_info_flat), out_tree, no_kwargs=no_kwargs)
 
 
 class _PendingLoad:
@@ -215,12 +244,17 @@ class StepCache:
     config as JSON); ``directory`` holds one file per key, the ``max_entries`` used last (each
     edit of the package's source makes new keys, and a full-size step's file is tens of MB)."""
 
-    def __init__(self, directory: Path | str, context: str, max_entries: int = MAX_ENTRIES):
+    def __init__(self, directory: Path | str, context: str, max_entries: int = MAX_ENTRIES, *,
+                 family: str | None = None):
         self.directory = Path(directory)
         self.context = context
+        # What names the pointer to the entry used last: the part of the context known before
+        # the run's data is (``for_context`` refines the rest in); the context itself by default.
+        self.family = context if family is None else family
         self.max_entries = max_entries
         self.last_hit: bool | None = None  # whether the last ``compile`` loaded from disk
         self.last_path: Path | None = None  # and the file it read or wrote
+        self.last_preloaded = False  # whether that load was ``preload``'s, in the background
         self._pending: dict[Path, _PendingLoad] = {}
 
     @classmethod
@@ -232,11 +266,18 @@ class StepCache:
             return None
         return cls(Path(directory) / SUBDIRECTORY, context)
 
+    def for_context(self, context: str) -> StepCache:
+        """This cache for a step whose ``context`` refines this one's (the same config, plus what
+        its data adds, such as the schedule's step counts): the same directory and pointer, and
+        the loads that ``preload`` started here are taken by its ``compile``."""
+        refined = StepCache(self.directory, context, self.max_entries, family=self.family)
+        refined._pending = self._pending
+        return refined
+
     def context_key(self) -> str:
         """The part of every key here that is not the step's name and arguments: the context and
         the environment."""
-        blob = json.dumps({"context": self.context, "environment": environment()}, sort_keys=True)
-        return hashlib.sha256(blob.encode()).hexdigest()
+        return _context_digest(self.context)
 
     def key(self, name: str, args: tuple) -> str:
         blob = json.dumps({"context_key": self.context_key(), "name": name, "arguments": describe_arguments(args)})
@@ -244,7 +285,7 @@ class StepCache:
 
     def _pointer(self) -> Path:
         """The file that names the entry this context used last."""
-        return self.directory / f"{self.context_key()}.last"
+        return self.directory / f"{_context_digest(self.family)}.last"
 
     def preload(self) -> None:
         """Start loading, in a background thread, the entry this context used last, before the
@@ -257,7 +298,7 @@ class StepCache:
             entry = self.directory / self._pointer().read_text().strip()
         except OSError:
             return
-        if entry.suffix != ".pkl" or entry.parent != self.directory or not entry.exists():
+        if entry.suffix != ".pkl" or entry.parent != self.directory or not entry.exists() or entry in self._pending:
             return
         pending = _PendingLoad(entry)
         self._pending[entry] = pending
@@ -267,6 +308,7 @@ class StepCache:
         name = getattr(step_fn, "__name__", type(step_fn).__name__)
         path = self.last_path = self.directory / f"{name}-{self.key(name, args)}.pkl"
         pending = self._pending.pop(path, None)
+        self.last_preloaded = False
         if pending is not None or path.exists():
             try:
                 compiled = pending.result() if pending is not None else _load(path)
@@ -274,7 +316,7 @@ class StepCache:
                 print(f"ldc_jax: the cached step {path} did not load ({type(e).__name__}: {e}); compiling it",
                       flush=True)
             else:
-                self.last_hit = True
+                self.last_hit, self.last_preloaded = True, pending is not None
                 try:
                     os.utime(path)  # last used now: what the pruning keeps
                 except OSError:  # another process pruned it since: this run has its step all the same
@@ -289,7 +331,7 @@ class StepCache:
             # so only a step XLA compiled here is stored.
             return compiled
         try:
-            self._write(path, pickle.dumps(serialize_executable.serialize(compiled)))
+            self._write(path, _dump(compiled))
             self._note_last_used(path)
             self._prune()
         except OSError as e:  # a full or read-only disk costs the next run its head start, not this run
@@ -333,6 +375,18 @@ class StepCache:
             raise
 
 
+def preload_for(config: Any) -> StepCache | None:
+    """The step cache of a run of ``config`` (None when JAX's cache is off), already loading, in
+    the background, the step that a run of the same config compiled last. Called as early as
+    the config is known (``train.py`` calls it before importing the trainer), so that the load
+    overlaps the imports and the model's construction; ``for_context`` then adds what the
+    run's data determines."""
+    cache = StepCache.for_jax_cache(run_context(config))
+    if cache is not None:
+        cache.preload()
+    return cache
+
+
 class CompiledPerSignature:
     """``fn`` (a jitted function) called through ``cache`` (None: called as it is): one compiled
     program per signature of the arguments (``describe_arguments``), each from disk when an
@@ -351,5 +405,5 @@ class CompiledPerSignature:
         return self._compiled[signature](*args)
 
 
-__all__ = ["CompiledPerSignature", "StepCache", "describe_arguments", "environment", "run_context",
-           "source_digest"]
+__all__ = ["CompiledPerSignature", "StepCache", "describe_arguments", "environment", "preload_for",
+           "run_context", "source_digest"]

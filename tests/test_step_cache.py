@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import subprocess
 import sys
 import threading
@@ -250,6 +251,62 @@ def test_a_preload_that_misses_leaves_compile_as_it_was(tmp_path, monkeypatch):
     assert threads == []
 
 
+def test_a_load_started_from_the_config_alone_is_taken_by_the_run_context(tmp_path, monkeypatch):
+    """``train.py`` starts the load before the data sets the schedule's step counts."""
+    config = tiny.get_config()
+    keep = jax.config.jax_compilation_cache_dir
+    try:
+        jax.config.update("jax_compilation_cache_dir", str(tmp_path))
+        assert step_cache.preload_for(config).directory == tmp_path / SUBDIRECTORY
+        step_cache.preload_for(config).for_context(run_context(config, total_steps=5)).compile(
+            toy_step, *toy_args(rows=2))
+        threads = _loads_by_thread(monkeypatch)
+        early = step_cache.preload_for(config)  # no step counts yet
+        cache = early.for_context(run_context(config, total_steps=5))
+        cache.preload()  # the same entry: not loaded twice
+        got = run_once(cache.compile(toy_step, *toy_args(rows=2)), rows=2)
+        assert cache.last_hit and cache.last_preloaded and len(threads) == 1 and threads[0].startswith("load ")
+        jax.tree.map(np.testing.assert_array_equal, got, run_once(toy_step.lower(*toy_args(2)).compile(), rows=2))
+        # Other step counts: another program, which the config's next run loads first.
+        other = step_cache.preload_for(config).for_context(run_context(config, total_steps=6))
+        other.compile(toy_step, *toy_args(rows=2))
+        assert other.last_hit is False and other.last_path != cache.last_path
+        late = step_cache.preload_for(config).for_context(run_context(config, total_steps=6))
+        late.compile(toy_step, *toy_args(rows=2))
+        assert late.last_preloaded and late.last_path == other.last_path
+    finally:
+        jax.config.update("jax_compilation_cache_dir", keep)
+
+
+def test_the_executable_is_rebuilt_before_the_trees_are_unpickled(tmp_path, monkeypatch):
+    """Unpickling the trees imports their classes; XLA's part of the load must not wait for that."""
+    cache = StepCache(tmp_path, "ctx")
+    expected = run_once(cache.compile(toy_step, *toy_args()))
+    order, loads, base = [], pickle.loads, step_cache._UNPICKLER
+
+    class Recorded(base):
+        def load(self):
+            order.append("executable")
+            return super().load()
+
+    def recorded_loads(data, *args, **kwargs):
+        value = loads(data, *args, **kwargs)
+        order.append("trees" if isinstance(value, tuple) and isinstance(value[0], jax.tree_util.PyTreeDef)
+                     else "entry")
+        return value
+
+    monkeypatch.setattr(step_cache, "_UNPICKLER", Recorded)
+    monkeypatch.setattr(step_cache.pickle, "loads", recorded_loads)
+    got = run_once(StepCache(tmp_path, "ctx").compile(toy_step, *toy_args()))
+    assert order == ["entry", "executable", "trees"]
+    jax.tree.map(np.testing.assert_array_equal, got, expected)
+    # A jax without the unpickler loads through its public function, to the same numbers.
+    monkeypatch.setattr(step_cache, "_UNPICKLER", None)
+    again = StepCache(tmp_path, "ctx")
+    jax.tree.map(np.testing.assert_array_equal, run_once(again.compile(toy_step, *toy_args())), expected)
+    assert again.last_hit
+
+
 def test_a_preloaded_entry_that_fails_to_load_is_compiled_again(tmp_path, capsys):
     cache = StepCache(tmp_path, "ctx")
     expected = run_once(cache.compile(toy_step, *toy_args()))
@@ -338,7 +395,7 @@ def test_train_py_reuses_its_step_in_a_new_workdir_with_the_same_losses(tmp_path
     assert [name.split("-")[0] for name in _entries(steps)] == ["predict", "train_step"]  # eval's program too
     assert "train step loaded" not in out
     out = _train(tmp_path / "b", xdg)
-    assert "train step loaded from" in out
+    assert "train step loaded from" in out and "(in the background)" in out
     assert _losses(tmp_path / "b") == _losses(tmp_path / "a")
     # The same weights through the loaded evaluation program: the same scores.
     eval_a, eval_b = ((tmp_path / run / "eval" / "metrics.json").read_text() for run in "ab")

@@ -36,7 +36,7 @@ from ldc_jax.estimation.networks.discriminator import PatchDiscriminator
 from ldc_jax.estimation.networks.torchvision_weights import load_torchvision_resnet
 from ldc_jax.estimation.train_step import EstimationState, make_optimizers, make_train_step
 from ldc_jax.models import checkpoint as model_checkpoint
-from ldc_jax.step_cache import StepCache, run_context
+from ldc_jax.step_cache import StepCache, preload_for, run_context
 from ldc_jax.train.checkpoint import TrainCheckpointer
 from ldc_jax.train.loop import Logger, run_loop, step_counts
 from ldc_jax.train.parallel import make_parallel_step
@@ -100,8 +100,11 @@ def _sources(config: Any):
     return night, (day if prior else None), prior
 
 
-def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
-    """Train (resuming from ``workdir``'s checkpoints), export and evaluate. Returns the metrics."""
+def train_and_evaluate(config: Any, workdir: str | Path, *, step_cache: StepCache | None = None) -> dict[str, Any]:
+    """Train (resuming from ``workdir``'s checkpoints), export and evaluate. Returns the metrics.
+
+    ``step_cache``: ``ldc_jax.step_cache.preload_for(config)``, when the caller started the
+    compiled step's load already (``train.py`` does)."""
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     log = Logger(workdir)
@@ -119,9 +122,10 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     context = run_context(config, steps_per_epoch=steps_per_epoch, total_steps=total,
                           day_model=model_checkpoint.read_metadata(config.train.day_model)
                           if prior and config.train.day_model else None)
-    step_cache = StepCache.for_jax_cache(context)
+    if step_cache is None:
+        step_cache = preload_for(config)  # overlaps the load of last run's step with building this one
     if step_cache is not None:
-        step_cache.preload()  # overlaps the load of last run's step with building this one
+        step_cache = step_cache.for_context(context)
     frame_ids = tuple(config.data.frame_ids)
     data = train_iterator(
         sequence_train_dataset(primary, day_source, batch_size=global_bs // jax.process_count(),

@@ -139,7 +139,8 @@ def run_loop(
             if step is None:
                 step = compile_step(step_fn, state, batch, step_rng, cache=step_cache)
                 if step_cache is not None and step_cache.last_hit:
-                    log.info(f"train step loaded from {step_cache.last_path}")
+                    how = " (in the background)" if step_cache.last_preloaded else ""
+                    log.info(f"train step loaded from {step_cache.last_path}{how}")
             state, metrics = step(state, batch, step_rng)
             images += train_cfg.batch_size
             done += 1

@@ -27,7 +27,7 @@ from ldc_jax.evaluate import loop as eval_loop
 from ldc_jax.models import checkpoint as model_checkpoint
 from ldc_jax.models import functional
 from ldc_jax.models.ldcnet import LDCNetConfig
-from ldc_jax.step_cache import StepCache, run_context
+from ldc_jax.step_cache import StepCache, preload_for, run_context
 from ldc_jax.train import optim
 from ldc_jax.train import step as ts
 from ldc_jax.train.checkpoint import TrainCheckpointer
@@ -92,14 +92,15 @@ def build(config: Any, *, mesh: jax.sharding.Mesh | None = None, train_source: S
                total_steps=total, steps_per_epoch=steps_per_epoch, step=step, predict=predict)
 
 
-def train_step_cache(config: Any, train_source: Source) -> StepCache | None:
+def train_step_cache(config: Any, train_source: Source, early: StepCache | None = None) -> StepCache | None:
     """The train step's ``StepCache`` (None when JAX's cache is off), already loading the step
-    that the same run last used, so that the load overlaps ``build`` and ``initial_state``."""
+    that the same config last used, so that the load overlaps ``build`` and ``initial_state``.
+    ``early``: ``preload_for(config)``'s cache, when the caller started the load before this."""
+    base = early if early is not None else preload_for(config)
+    if base is None:
+        return None
     steps_per_epoch, total = step_counts(config, train_source)
-    cache = StepCache.for_jax_cache(run_context(config, steps_per_epoch=steps_per_epoch, total_steps=total))
-    if cache is not None:
-        cache.preload()
-    return cache
+    return base.for_context(run_context(config, steps_per_epoch=steps_per_epoch, total_steps=total))
 
 
 def initial_state(config: Any, run: Run) -> ts.TrainState:
@@ -118,8 +119,11 @@ def initial_state(config: Any, run: Run) -> ts.TrainState:
     return jax.jit(lambda p, b: ts.create_train_state(p, b, run.tx), out_shardings=rep)(params, batch_stats)
 
 
-def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
-    """Train (resuming if ``workdir`` holds checkpoints), then evaluate. Returns the final metrics."""
+def train_and_evaluate(config: Any, workdir: str | Path, *, step_cache: StepCache | None = None) -> dict[str, Any]:
+    """Train (resuming if ``workdir`` holds checkpoints), then evaluate. Returns the final metrics.
+
+    ``step_cache``: ``ldc_jax.step_cache.preload_for(config)``, when the caller started the
+    compiled step's load already (``train.py`` does, before importing this module)."""
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     log = Logger(workdir)
@@ -127,7 +131,7 @@ def train_and_evaluate(config: Any, workdir: str | Path) -> dict[str, Any]:
     if jax.process_index() == 0:
         (workdir / "config.json").write_text(config.to_json(indent=2))
     train_source = make_source(config.data, "train", seed=config.seed)
-    steps = train_step_cache(config, train_source)
+    steps = train_step_cache(config, train_source, step_cache)
     run = build(config, train_source=train_source)
     mesh = run.mesh
     local_bs = config.train.batch_size // jax.process_count()
