@@ -519,6 +519,18 @@ def test_abstract_models_are_independent_copies_with_their_own_size_policy():
     assert nnx.graphdef(abstract_model(cfg)) != nnx.graphdef(first)  # eval() on one copy left the next in train mode
 
 
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_the_abstract_model_is_what_tracing_the_constructor_gives(name):
+    """``abstract_model`` builds eagerly and keeps the shapes; ``nnx.eval_shape`` traces instead."""
+    cfg = preset(name, bc=2)
+    traced = nnx.eval_shape(lambda: LDCNet(dataclasses.replace(cfg, size_policy="error"), rngs=nnx.Rngs(0)))
+    (ours_def, ours), (traced_def, theirs) = nnx.split(abstract_model(cfg)), nnx.split(traced)
+    assert ours_def == traced_def
+    assert jax.tree.structure(ours) == jax.tree.structure(theirs)
+    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(theirs), strict=True):
+        assert isinstance(a, jax.ShapeDtypeStruct) and (a.shape, a.dtype) == (b.shape, b.dtype)
+
+
 @pytest.mark.parametrize(
     "overrides,match",
     [

@@ -29,19 +29,22 @@ def split_model(model: nnx.Module, *, train: bool, axis_name: str | None = None)
 
 def abstract_model(cfg: LDCNetConfig | Mapping[str, Any]) -> LDCNet:
     """LDCNet with ``jax.ShapeDtypeStruct`` leaves: its structure, no memory. A fresh copy
-    each call (the caller may set its modes); the structure is traced once per config."""
+    each call (the caller may set its modes); the structure is built once per config."""
     if not isinstance(cfg, LDCNetConfig):
         cfg = LDCNetConfig.from_mapping(cfg)
-    model = nnx.clone(_traced_structure(dataclasses.replace(cfg, size_policy="error")))
+    model = nnx.clone(_structure(dataclasses.replace(cfg, size_policy="error")))
     model.config = cfg  # size_policy is read by LDCNet.__call__ only, never by a layer
     return model
 
 
 @functools.cache
-def _traced_structure(cfg: LDCNetConfig) -> LDCNet:
-    # Tracing the constructor is slow (NNX builds a message for every RNG counter it updates
-    # under a tracer); cloning its result is not.
-    return nnx.eval_shape(lambda: LDCNet(cfg, rngs=nnx.Rngs(0)))
+def _structure(cfg: LDCNetConfig) -> LDCNet:
+    # Built eagerly, then stripped to shapes: tracing the constructor (``nnx.eval_shape``) is
+    # slower than running it, since NNX builds a message for every RNG counter it updates under
+    # a tracer, and the small programs the eager build compiles are the ones that
+    # ``init_variables`` runs next. Cloning the result is cheap.
+    graphdef, state = nnx.split(LDCNet(cfg, rngs=nnx.Rngs(0)))
+    return nnx.merge(graphdef, jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), state))
 
 
 def init_variables(cfg: LDCNetConfig, seed: int, *, out_shardings: Any = None) -> tuple[Any, Any]:
