@@ -70,26 +70,39 @@ def _timed(args: list[str], env: dict[str, str], *, first_line: Path | None = No
     return {"whole_s": whole, **({"first_step_s": first} if first_line is not None else {})}
 
 
-def measure(config: str, cache: bool, tmp: Path, checkpoint: Path | None = None) -> dict[str, Any]:
+def _median_of(runs: list[dict[str, float]]) -> dict[str, Any]:
+    """The per-field median of ``runs``, and the runs themselves under ``all`` when there are several."""
+    median = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
+    return {**median, "all": runs} if len(runs) > 1 else median
+
+
+def measure(config: str, cache: bool, tmp: Path, checkpoint: Path | None = None, repeat: int = 1) -> dict[str, Any]:
+    """Cold, then warm ``repeat`` times (the median), for ``train.py`` and then ``predict``."""
     cache_home = tmp / "cache"
     env = _env(cache_home)
     flag = [] if cache else ["--nocompile_cache"]
-    train = {}
-    for label in ("cold", "warm"):
+    labels = ["cold", *(f"warm_{i}" for i in range(repeat))]
+
+    def train_run(label: str) -> dict[str, float]:
         work = tmp / f"run_{label}"
-        train[label] = _timed(["train.py", "--config", config, "--workdir", str(work), "--config.train.num_steps=1",
-                               "--config.train.log_every=1", "--config.eval.max_samples=4",
-                               "--config.eval.num_panels=0", *flag], env, first_line=work / "metrics.jsonl")
+        return _timed(["train.py", "--config", config, "--workdir", str(work), "--config.train.num_steps=1",
+                       "--config.train.log_every=1", "--config.eval.max_samples=4",
+                       "--config.eval.num_panels=0", *flag], env, first_line=work / "metrics.jsonl")
+
     rng = np.random.default_rng(0)
     image_io.write_rgb(tmp / "rgb.png", rng.integers(0, 80, (128, 224, 3), dtype=np.uint8))
     image_io.write_depth(tmp / "sparse.png", np.where(rng.random((128, 224)) < 0.05, 20.0, 0.0))
-    predict = {}
-    for label in ("cold", "warm"):
-        predict[label] = _timed(["-m", "ldc_jax.predict", "--checkpoint", str(checkpoint or tmp / "run_cold" / "model"),
-                                 "--image", str(tmp / "rgb.png"), "--sparse", str(tmp / "sparse.png"),
-                                 "--output", str(tmp / f"dense_{label}.png"),
-                                 *([] if cache else ["--nocompile-cache"])], env)
-    return {"train": train, "predict": predict}
+
+    def predict_run(label: str) -> dict[str, float]:
+        return _timed(["-m", "ldc_jax.predict", "--checkpoint", str(checkpoint or tmp / "run_cold" / "model"),
+                       "--image", str(tmp / "rgb.png"), "--sparse", str(tmp / "sparse.png"),
+                       "--output", str(tmp / f"dense_{label}.png"), *([] if cache else ["--nocompile-cache"])], env)
+
+    out = {}
+    for cmd, run in (("train", train_run), ("predict", predict_run)):
+        runs = {label: run(label) for label in labels}
+        out[cmd] = {"cold": runs["cold"], "warm": _median_of([runs[label] for label in labels[1:]])}
+    return out
 
 
 _PHASES = """
@@ -131,23 +144,24 @@ print(json.dumps(out))
 """
 
 
-def measure_phases(config: str, tmp: Path) -> dict[str, dict[str, float]]:
-    """Seconds per start-up phase of one train step, cold and then warm (one cache directory)."""
+def measure_phases(config: str, tmp: Path, repeat: int = 1) -> dict[str, dict[str, Any]]:
+    """Seconds per start-up phase of one train step, cold and then warm (one cache directory);
+    each warm process ``repeat`` times, alternating, and the median of each phase."""
     module = Path(config).stem
     if Path(config).parent.name != "configs":
         raise SystemExit(f"--phases takes a config under configs/, got {config}")
     env = {**_env(tmp / "cache"), "JAX_COMPILATION_CACHE_DIR": str(tmp / "cache" / "jax"),
            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.5"}
-    phases = {}
-    for label in ("cold", "warm", "warm, step cache"):
+    runs: dict[str, list[dict[str, float]]] = {}
+    for label in ("cold", *("warm", "warm, step cache") * repeat):
         script = _PHASES.format(module=module, from_step_cache=label == "warm, step cache",
                                 fill_step_cache=label == "cold")
         proc = subprocess.run([sys.executable, "-c", script, str(tmp / "steps")], cwd=ROOT, env=env,
                               capture_output=True, text=True)
         if proc.returncode != 0:
             raise SystemExit(f"the phase run exited {proc.returncode}: {proc.stderr[-2000:]}")
-        phases[label] = json.loads(proc.stdout.strip().splitlines()[-1])
-    return phases
+        runs.setdefault(label, []).append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    return {label: _median_of(rows) for label, rows in runs.items()}
 
 
 def markdown(results: dict[str, Any]) -> str:
@@ -163,7 +177,8 @@ def markdown(results: dict[str, Any]) -> str:
         names = list(results["phases"]["cold"])
         lines += ["", f"| train step | {' | '.join(names)} | sum |", "|---|" + "---:|" * (len(names) + 1)]
         for label, row in results["phases"].items():
-            lines.append(f"| {label} | {' | '.join(f'{row[n]:.1f}' for n in names)} | {sum(row.values()):.1f} |")
+            total = sum(row[n] for n in names)
+            lines.append(f"| {label} | {' | '.join(f'{row[n]:.1f}' for n in names)} | {total:.1f} |")
     return "\n".join(lines)
 
 
@@ -174,20 +189,24 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--phases", action="store_true", help="also split a train step's start-up into phases")
     p.add_argument("--checkpoint", type=Path, default=None,
                    help="the model predict runs (default: the one the cold train run exported), e.g. a converted one")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="warm runs of each command (and of each warm phase row); the tables show their median")
     p.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
     results: dict[str, Any] = {
-        "setting": {"config": args.config, "checkpoint": str(args.checkpoint) if args.checkpoint else None},
+        "setting": {"config": args.config, "checkpoint": str(args.checkpoint) if args.checkpoint else None,
+                    "repeat": args.repeat},
         "env": {**cpu_description(), "cpu_count": os.cpu_count(), "host": platform.node()},
         "rows": {},
     }
     for cache in (True, False) if args.without_cache else (True,):
         with tempfile.TemporaryDirectory() as tmp:
-            results["rows"]["on" if cache else "off"] = measure(args.config, cache, Path(tmp), args.checkpoint)
+            results["rows"]["on" if cache else "off"] = measure(args.config, cache, Path(tmp), args.checkpoint,
+                                                                args.repeat)
         print(f"  cache {'on' if cache else 'off'} done", flush=True)
     if args.phases:
         with tempfile.TemporaryDirectory() as tmp:
-            results["phases"] = measure_phases(args.config, Path(tmp))
+            results["phases"] = measure_phases(args.config, Path(tmp), args.repeat)
     print(markdown(results))
     write_results(args.out, results)
 
