@@ -125,18 +125,17 @@ _BACKEND_COMPILE = "/jax/core/compile/backend_compile_duration"  # jax._src.disp
 
 
 class _CompileOrigins:
-    """Where this process's executables came from, by function name: ``"compiled"`` by XLA, or
-    ``"jax cache"`` (JAX's persistent cache). JAX records a cache hit inside the backend-compile
-    event it belongs to, so the hit seen last marks the next backend compile."""
+    """Where this process's executables came from, in order, by function name: ``"compiled"`` by
+    XLA, or ``"jax cache"`` (JAX's persistent cache). JAX records a cache hit inside the
+    backend-compile event it belongs to, so the hit seen last marks the next backend compile."""
 
     def __init__(self) -> None:
-        self.by_name: dict[str, set[str]] = {}
+        self.log: list[tuple[str, str]] = []  # (function name, origin), one per backend compile
         self._hit = False
 
     def of(self, name: str) -> set[str]:
         """The origins of the executables of ``name``, which JAX names ``jit(name)`` and the like."""
-        return set().union(*(origins for fun, origins in self.by_name.items()
-                             if fun == name or fun.endswith(f"({name})")))
+        return {origin for fun, origin in self.log if fun == name or fun.endswith(f"({name})")}
 
     def on_event(self, event: str, **kwargs: Any) -> None:
         if event == _JAX_CACHE_HIT:
@@ -144,7 +143,7 @@ class _CompileOrigins:
 
     def on_duration(self, event: str, duration: float, **kwargs: Any) -> None:
         if event == _BACKEND_COMPILE:
-            self.by_name.setdefault(kwargs.get("fun_name", ""), set()).add("jax cache" if self._hit else "compiled")
+            self.log.append((kwargs.get("fun_name", ""), "jax cache" if self._hit else "compiled"))
             self._hit = False
 
 
@@ -156,27 +155,14 @@ jax.monitoring.register_event_duration_secs_listener(_ORIGINS.on_duration)
 def _compile_noting_origin(step_fn: Callable[..., Any], name: str, args: tuple) -> tuple[Any, bool]:
     """``step_fn.lower(*args).compile()``, and whether XLA compiled it in this process.
 
-    Not when JAX's persistent cache supplied the executable: a cache-hit event during the
-    compile. JAX's in-memory cache answers a repeated compile with no event at all; that
-    executable counts as compiled only if every earlier compile of a function of that name,
-    since this module was imported, was XLA's."""
-    events = set()
-
-    def listen(event: str, **kwargs: Any) -> None:
-        events.add(event)
-
-    def listen_duration(event: str, duration: float, **kwargs: Any) -> None:
-        events.add(event)
-
-    jax.monitoring.register_event_listener(listen)
-    jax.monitoring.register_event_duration_secs_listener(listen_duration)
-    try:
-        compiled = step_fn.lower(*args).compile()
-    finally:
-        jax.monitoring.unregister_event_listener(listen)
-        jax.monitoring.unregister_event_duration_listener(listen_duration)
-    if _BACKEND_COMPILE in events:
-        return compiled, _JAX_CACHE_HIT not in events
+    Not when JAX's persistent cache supplied the executable: a cache hit within the compile.
+    JAX's in-memory cache answers a repeated compile with no event at all; that executable
+    counts as compiled only if every earlier compile of a function of that name, since this
+    module was imported, was XLA's."""
+    before = len(_ORIGINS.log)
+    compiled = step_fn.lower(*args).compile()
+    if len(_ORIGINS.log) > before:
+        return compiled, {origin for _, origin in _ORIGINS.log[before:]} == {"compiled"}
     return compiled, _ORIGINS.of(name) == {"compiled"}
 
 

@@ -22,7 +22,9 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from flax import nnx  # noqa: E402
+from jax.experimental.compilation_cache import compilation_cache  # noqa: E402
 
+from ldc_jax import step_cache  # noqa: E402
 from ldc_jax.models import checkpoint  # noqa: E402
 from ldc_jax.models.ldcnet import LDCNet, LDCNetConfig  # noqa: E402
 
@@ -44,6 +46,21 @@ def optimised_xla():
     jax.config.update("jax_disable_most_optimizations", False)
     yield
     jax.config.update("jax_disable_most_optimizations", before)
+
+
+@pytest.fixture
+def own_jax_cache(tmp_path, monkeypatch):
+    """JAX's persistent cache in an empty directory of this test's, and no record of earlier
+    compiles: a program that JAX's cache supplied is never stored in the step cache, so a test
+    of the step cache compiles its own. JAX reads its cache settings once, hence the resets."""
+    keep = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path / "jax"))
+    compilation_cache.reset_cache()
+    jax.clear_caches()
+    monkeypatch.setattr(step_cache._ORIGINS, "log", [])  # earlier tests' programs of the same names
+    yield
+    jax.config.update("jax_compilation_cache_dir", keep)
+    compilation_cache.reset_cache()
 
 
 # Subprocesses (train.py, tests/distributed_worker.py) import this checkout's packages.

@@ -15,9 +15,11 @@ from configs import estimation_default
 from ldc_jax.data.synthetic.clip_dataset import SyntheticClipSource
 from ldc_jax.data.synthetic.clips import relative_pose
 from ldc_jax.data.synthetic.config import SyntheticNightConfig
+from ldc_jax.estimation import evaluate as est_eval
 from ldc_jax.estimation.model import EstimationConfig, EstimationNet
 from ldc_jax.estimation.objective import loss_config, night_objective, view_synthesis_losses
 from ldc_jax.estimation.train_step import enhancer_labels, make_optimizers
+from ldc_jax.step_cache import StepCache
 from tests.conftest import run_python
 
 FRAME_IDS = (0, -1, 1)
@@ -116,6 +118,22 @@ def test_mask_multiplies_the_warped_losses(tiny_model):
     none = view_synthesis_losses(*args)
     assert float(zero["photometric"]) == 0.0
     assert float(ones["photometric"]) == float(none["photometric"]) > 0.0
+
+
+def test_the_evaluation_program_loads_from_the_step_cache_with_the_same_outputs(tiny_model, tmp_path,
+                                                                                own_jax_cache):
+    colour = jnp.asarray(np.random.default_rng(0).random((2, 64, 96, 3)), jnp.float32)
+    context = est_eval.predict_context(tiny_model)
+    got = []
+    for hit in (False, True):  # a new cache object each time: the second reads the first's file
+        cache = StepCache(tmp_path / "steps", context)
+        got.append(jax.device_get(est_eval.make_predict(tiny_model, cache)(colour)))
+        assert cache.last_hit is hit
+    plain = jax.device_get(est_eval.make_predict(tiny_model)(colour))  # last: XLA compiles the first
+    for outputs in got:
+        jax.tree.map(np.testing.assert_array_equal, outputs, plain)
+    other = EstimationNet(EstimationConfig(depth_layers=18, enhancer="sci", fusion="none"), seed=0)
+    assert est_eval.predict_context(other) != context
 
 
 def test_enhancer_gets_its_own_decay_and_clip():

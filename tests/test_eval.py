@@ -103,10 +103,7 @@ def test_evaluation_is_deterministic(tmp_path):
     assert (tmp_path / "a" / "metrics.json").read_text() == (tmp_path / "b" / "metrics.json").read_text()
 
 
-def test_evaluation_through_the_step_cache_loads_its_program_and_scores_the_same(tmp_path, monkeypatch):
-    from jax.experimental.compilation_cache import compilation_cache as jax_cache
-
-    from ldc_jax import step_cache
+def test_evaluation_through_the_step_cache_loads_its_program_and_scores_the_same(tmp_path, own_jax_cache):
     from ldc_jax.data.sources import make_source
     from ldc_jax.step_cache import StepCache
 
@@ -116,23 +113,12 @@ def test_evaluation_through_the_step_cache_loads_its_program_and_scores_the_same
     source = make_source(config.data, "test", seed=config.seed)
     kw = dict(batch_size=3, mesh=run.mesh, num_panels=0, log=lambda _: None)
     context = eval_loop.predict_context("ldcnet", dataclasses.asdict(run.model_config), flip_tta=False)
-    # A program from JAX's persistent cache is not stored, so this test compiles its own: JAX's
-    # cache moves to an empty directory (its settings are read once, hence the resets).
-    keep = jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path / "jax"))
-    jax_cache.reset_cache()
-    jax.clear_caches()
-    monkeypatch.setattr(step_cache._ORIGINS, "by_name", {})  # earlier tests' programs of the same name
-    try:
-        plain = eval_loop.evaluate(run.predict, state.params, state.batch_stats, source, **kw)
-        for hit in (False, True):  # a new cache object each time: the second run reads the first's file
-            cache = StepCache(tmp_path / "steps", context)
-            got = eval_loop.evaluate(run.predict, state.params, state.batch_stats, source, step_cache=cache, **kw)
-            assert cache.last_hit is hit and cache.last_path.name.startswith("predict-")
-            assert got["per_image"] == plain["per_image"]
-    finally:
-        jax.config.update("jax_compilation_cache_dir", keep)
-        jax_cache.reset_cache()
+    plain = eval_loop.evaluate(run.predict, state.params, state.batch_stats, source, **kw)
+    for hit in (False, True):  # a new cache object each time: the second run reads the first's file
+        cache = StepCache(tmp_path / "steps", context)
+        got = eval_loop.evaluate(run.predict, state.params, state.batch_stats, source, step_cache=cache, **kw)
+        assert cache.last_hit is hit and cache.last_path.name.startswith("predict-")
+        assert got["per_image"] == plain["per_image"]
     other = eval_loop.predict_context("ldcnet", dataclasses.asdict(run.model_config), flip_tta=True)
     assert StepCache(tmp_path / "steps", other).key("predict", ()) != cache.key("predict", ())
 

@@ -188,7 +188,7 @@ class FromJaxCache:
 @pytest.fixture
 def origins(monkeypatch):
     """``step_cache``'s record of where executables came from, restored after the test."""
-    monkeypatch.setattr(step_cache._ORIGINS, "by_name", {k: set(v) for k, v in step_cache._ORIGINS.by_name.items()})
+    monkeypatch.setattr(step_cache._ORIGINS, "log", list(step_cache._ORIGINS.log))
     return step_cache._ORIGINS
 
 
@@ -336,7 +336,7 @@ def test_a_step_that_jax_cache_supplied_is_not_stored(tmp_path, origins):
     cache.compile(toy_step, *toy_args())
     assert cache.last_hit is False and not list(tmp_path.iterdir())
     # A step XLA compiled is stored, under the same key.
-    origins.by_name.clear()
+    origins.log.clear()
     jax.clear_caches()
     cache.compile(toy_step, *toy_args())
     assert _entries(tmp_path) == [cache.last_path.name] and origins.of("toy_step") == {"compiled"}
@@ -348,7 +348,7 @@ def test_a_step_that_jax_cache_supplied_is_not_stored(tmp_path, origins):
 
 def test_an_in_memory_repeat_of_an_unknown_origin_is_not_stored(tmp_path, origins):
     run_once(toy_step.lower(*toy_args(rows=6)).compile(), rows=6)
-    origins.by_name.clear()  # as if compiled before step_cache was imported
+    origins.log.clear()  # as if compiled before step_cache was imported
     cache = StepCache(tmp_path, "ctx")
     cache.compile(toy_step, *toy_args(rows=6))
     assert cache.last_hit is False and not list(tmp_path.iterdir())

@@ -14,6 +14,8 @@ and ground-truth depth bins, pooled over pixels) of the median-scaled prediction
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -37,6 +39,7 @@ from ldc_jax.estimation.model import EstimationNet
 from ldc_jax.estimation.predictions import write_metrics_json
 from ldc_jax.evaluate.panels import _rgb_to_bgr8, _titled, colorize_depth
 from ldc_jax.metrics.depth import DepthMetrics
+from ldc_jax.step_cache import CompiledPerSignature, StepCache
 
 
 def grey_u8(rgb: np.ndarray) -> np.ndarray:
@@ -44,9 +47,18 @@ def grey_u8(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor((np.clip(rgb, 0, 1) * 255).round().astype(np.uint8), cv2.COLOR_RGB2GRAY)
 
 
-def make_predict(model: EstimationNet) -> Callable[[jax.Array], dict[str, jax.Array]]:
+def predict_context(model: EstimationNet) -> str:
+    """What ``make_predict``'s program depends on besides its arguments, as a ``StepCache``
+    context: the network's config (not its weights, which are arguments)."""
+    return json.dumps({"model": "estimation", "model_config": dataclasses.asdict(model.config)}, sort_keys=True)
+
+
+def make_predict(model: EstimationNet,
+                 step_cache: StepCache | None = None) -> Callable[[jax.Array], dict[str, jax.Array]]:
     """A jitted ``colour (B, H, W, 3) -> {"depth", "disp", "illumination", "enhanced", "mask"}``,
-    all (B, H, W, 1) but ``enhanced`` (B, H, W, 3); depth in metres, before median scaling."""
+    all (B, H, W, 1) but ``enhanced`` (B, H, W, 3); depth in metres, before median scaling.
+    Through ``step_cache`` (one for ``predict_context(model)``) when given: one program per
+    batch shape, from disk when an earlier process compiled it."""
     graphdef, state = nnx.split(model)
 
     @jax.jit
@@ -59,7 +71,8 @@ def make_predict(model: EstimationNet) -> Callable[[jax.Array], dict[str, jax.Ar
         mask = uncertain_pixel_mask(illus[-1]) if illus else jax.numpy.ones_like(disp)
         return {"depth": depth, "disp": disp, "illumination": illumination, "enhanced": enhanced, "mask": mask}
 
-    return lambda colour: predict(state, colour)
+    compiled = CompiledPerSignature(predict, step_cache)
+    return lambda colour: compiled(state, colour)
 
 
 PANEL_MIN_WIDTH = 192  # small inputs are enlarged (nearest) so that the tiles and titles stay legible
@@ -98,11 +111,12 @@ def estimation_panel(rgb: np.ndarray, out: dict[str, np.ndarray], gt: np.ndarray
 
 def evaluate_model(model: EstimationNet, config: Any, out_dir: str | Path, *,
                    log: Callable[[str], None] = print) -> dict:
-    """Score ``model`` (evaluation mode) on ``config.data``'s test split into ``out_dir``."""
+    """Score ``model`` (evaluation mode) on ``config.data``'s test split into ``out_dir``. Its
+    program goes through the step cache when JAX's persistent cache is on."""
     out_dir = Path(out_dir)
     ev = config.eval
     source, _ = make_sequence_sources(config.data, "test", seed=config.seed)
-    predict = make_predict(model)
+    predict = make_predict(model, StepCache.for_jax_cache(predict_context(model)))
     crop = tuple(int(v) for v in ev.crop) if len(ev.crop) else None
     per_image: dict[str, dict] = {}
     night_aware = DepthMetrics()
