@@ -167,6 +167,7 @@ def _compile_noting_origin(step_fn: Callable[..., Any], name: str, args: tuple) 
 
 
 def _context_digest(context: str) -> str:
+    """SHA-256 of ``context`` with the ``environment()`` it compiles in."""
     blob = json.dumps({"context": context, "environment": environment()}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 
@@ -270,12 +271,12 @@ class StepCache:
         return hashlib.sha256(blob.encode()).hexdigest()
 
     def _pointer(self) -> Path:
-        """The file that names the entry this context used last."""
+        """The file that names the entry this config (``family``) used last."""
         return self.directory / f"{_context_digest(self.family)}.last"
 
     def preload(self) -> None:
-        """Start loading, in a background thread, the entry this context used last, before the
-        caller has the arguments that ``compile`` needs for the whole key.
+        """Start loading, in a background thread, the entry this config (``family``) used last,
+        before the caller has the arguments that ``compile`` needs for the whole key.
 
         Deserialising a step takes seconds on a CPU and mostly releases the GIL, so it overlaps
         what the caller does meanwhile (building the model, drawing the initial state).
