@@ -90,8 +90,9 @@ def get_config() -> ml_collections.ConfigDict:
     # which segments remat recomputes: "*" (all 22), fnmatch patterns over
     # ldc_jax.models.ldcnet.REMAT_SEGMENTS, or "level<=1/N" (the 1/1 .. 1/N ones)
     c.train.remat_segments = "*"
-    # XLA options for the train step's jit, "name=value,...": ldc_jax/train/compiler.py
-    c.train.compiler_options = ""
+    # XLA options for the train step's jit, "name=value,...", where "auto" stands for the
+    # backend's measured defaults: ldc_jax/train/compiler.py
+    c.train.compiler_options = "auto"
     c.train.debug_exit_after = 0  # tests: hard exit after saving this step
 
     c.eval = ml_collections.ConfigDict()

@@ -54,8 +54,9 @@ def test_four_devices_with_tied_remat_train_as_one_device_without(device_runs):
     # and the recomputation change.
     one, four = device_runs["one"], device_runs["four_tied"]
     assert four["devices"] == 4 and one["devices"] == 1
-    np.testing.assert_allclose(four["losses"], one["losses"], rtol=1e-5)
+    np.testing.assert_allclose(four["losses"][0], one["losses"][0], rtol=1e-5)
     np.testing.assert_allclose(four["grad_norms"][0], one["grad_norms"][0], rtol=1e-5)
+    np.testing.assert_allclose(four["losses"], one["losses"], rtol=1e-4)
     np.testing.assert_allclose(four["grad_norms"], one["grad_norms"], rtol=2e-4)
     np.testing.assert_allclose(four["checksum"], one["checksum"], rtol=2e-4)
 
@@ -138,9 +139,11 @@ def test_train_py_on_two_processes_matches_one_process(tmp_path):
     losses_two, rmse_two = _metrics(two)
     losses_one, rmse_one = _metrics(tmp_path / "one")
     assert len(losses_two) == len(losses_one) == 3
-    np.testing.assert_allclose(losses_two, losses_one, rtol=1e-5)
-    # As in the pmap test below: the evaluation sees Adam's last update, whose steps on
-    # parameters with a gradient that is zero up to rounding depend on the summation order.
+    # The first loss tightly; the later ones, and the evaluation, see Adam's updates, whose
+    # steps on parameters with a gradient that is zero up to rounding depend on the summation
+    # order (as in the pmap test below).
+    np.testing.assert_allclose(losses_two[0], losses_one[0], rtol=1e-5)
+    np.testing.assert_allclose(losses_two, losses_one, rtol=1e-4)
     np.testing.assert_allclose(rmse_two, rmse_one, rtol=1e-3)
     assert (two / "model" / "ldc_jax.json").exists() and (two / "best" / "ldc_jax.json").exists()
 

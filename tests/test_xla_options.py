@@ -8,7 +8,7 @@ import pytest
 
 from configs import tiny
 from ldc_jax.train import run as train_lib
-from ldc_jax.train.compiler import parse_compiler_options
+from ldc_jax.train.compiler import parse_compiler_options, resolve_compiler_options
 
 
 def test_parse_compiler_options_types_and_blanks():
@@ -39,6 +39,44 @@ def test_parse_compiler_options_types_and_blanks():
 def test_parse_compiler_options_errors_quote_the_entry(text, message):
     with pytest.raises(ValueError, match=message):
         parse_compiler_options(text)
+
+
+def test_auto_stands_for_the_backends_defaults_and_later_entries_override_it():
+    ynn_off = {"xla_cpu_experimental_ynn_fusion_type": ""}
+    assert resolve_compiler_options("auto", "cpu") == ynn_off
+    assert resolve_compiler_options("auto", "gpu") == {}
+    assert resolve_compiler_options("", "cpu") == {}  # no auto: nothing but what is named
+    assert resolve_compiler_options("xla_cpu_enable_fast_math=false", "cpu") == {"xla_cpu_enable_fast_math": False}
+    assert resolve_compiler_options(" auto , xla_cpu_enable_fast_math=true", "cpu") == {**ynn_off,
+                                                                                        "xla_cpu_enable_fast_math": True}
+    assert resolve_compiler_options("auto,xla_cpu_experimental_ynn_fusion_type=ynn_fusion_type_elementwise", "cpu") == {
+        "xla_cpu_experimental_ynn_fusion_type": "ynn_fusion_type_elementwise"}
+    with pytest.raises(ValueError, match="'auto' is given twice"):
+        resolve_compiler_options("auto,auto", "cpu")
+    with pytest.raises(ValueError, match="'xla_cpu_ftz' is given twice"):
+        resolve_compiler_options("xla_cpu_ftz=true,auto,xla_cpu_ftz=false", "cpu")
+    with pytest.raises(ValueError, match="not name=value"):
+        parse_compiler_options("auto")  # only the resolver knows it
+
+
+def test_the_default_config_gives_the_train_step_the_backends_defaults(monkeypatch):
+    seen = {}
+    real = train_lib.make_parallel_step
+
+    def spy(*args, compiler_options=None, **kwargs):
+        seen["options"] = compiler_options
+        return real(*args, compiler_options=compiler_options, **kwargs)
+
+    monkeypatch.setattr(train_lib, "make_parallel_step", spy)
+    config = tiny.get_config()
+    assert config.train.compiler_options == "auto"
+    train_lib.build(config)
+    assert seen["options"] == (resolve_compiler_options("auto", jax.default_backend()) or None)
+    if jax.default_backend() == "cpu":
+        assert seen["options"] == {"xla_cpu_experimental_ynn_fusion_type": ""}
+    config.train.compiler_options = ""
+    train_lib.build(config)
+    assert seen["options"] is None
 
 
 def _abstract_step_args(config, run):

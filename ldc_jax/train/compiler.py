@@ -12,8 +12,13 @@ what it does)::
 Values ``true`` / ``false`` become booleans and integers become ints; anything
 else stays a string. An empty value clears a list-valued option: for example
 ``xla_cpu_experimental_ynn_fusion_type=`` turns XLA:CPU's YNNPACK fusions off
-for the train step (``benchmarks/README.md``, "Recomputation that XLA:CPU keeps"). XLA rejects
+for the train step (``benchmarks/README.md``, "Compile and CPU options"). XLA rejects
 unknown names and bad values when the function compiles.
+
+The entry ``auto`` (the default) stands for the options measured best on the
+backend the step compiles for, ``BACKEND_DEFAULTS``; entries after it add to
+them or override them (``auto,xla_cpu_scheduler_type=...``). A list without
+``auto`` gives XLA only what it names, and ``""`` gives it nothing.
 """
 
 from __future__ import annotations
@@ -23,6 +28,12 @@ import re
 OptionValue = bool | int | str
 
 _NAME = re.compile(r"xla_[a-z0-9_]+")
+
+# What ``auto`` stands for, per ``jax.default_backend()``. On XLA:CPU the YNNPACK fusions take
+# their inputs materialised: off, the step holds fewer temporaries, loads from the step cache
+# sooner and runs its first call sooner, at the same step time (benchmarks/README.md,
+# "Compile and CPU options").
+BACKEND_DEFAULTS: dict[str, str] = {"cpu": "xla_cpu_experimental_ynn_fusion_type="}
 
 
 def parse_compiler_options(text: str) -> dict[str, OptionValue]:
@@ -47,6 +58,23 @@ def parse_compiler_options(text: str) -> dict[str, OptionValue]:
     return options
 
 
+def resolve_compiler_options(text: str, backend: str) -> dict[str, OptionValue]:
+    """``text`` as ``parse_compiler_options`` reads it, with an ``auto`` entry standing for
+    ``BACKEND_DEFAULTS[backend]`` (nothing on a backend without defaults). Entries after
+    ``auto`` override its options; ``auto`` given twice is an error, as a name given twice is."""
+    entries = [e.strip() for e in text.split(",")]
+    if entries.count("auto") > 1:
+        raise ValueError(f"compiler option 'auto' is given twice in {text!r}")
+    if "auto" not in entries:
+        return parse_compiler_options(text)
+    at = entries.index("auto")
+    before = parse_compiler_options(",".join(entries[:at]))
+    after = parse_compiler_options(",".join(entries[at + 1:]))
+    if twice := before.keys() & after.keys():
+        raise ValueError(f"compiler option {sorted(twice)[0]!r} is given twice in {text!r}")
+    return {**before, **parse_compiler_options(BACKEND_DEFAULTS.get(backend, "")), **after}
+
+
 def _value(text: str) -> OptionValue:
     lowered = text.lower()
     if lowered in ("true", "false"):
@@ -56,4 +84,4 @@ def _value(text: str) -> OptionValue:
     return text
 
 
-__all__ = ["parse_compiler_options"]
+__all__ = ["BACKEND_DEFAULTS", "parse_compiler_options", "resolve_compiler_options"]

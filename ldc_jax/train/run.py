@@ -31,7 +31,7 @@ from ldc_jax.step_cache import StepCache, preload_for, run_context
 from ldc_jax.train import optim
 from ldc_jax.train import step as ts
 from ldc_jax.train.checkpoint import TrainCheckpointer
-from ldc_jax.train.compiler import parse_compiler_options
+from ldc_jax.train.compiler import resolve_compiler_options
 from ldc_jax.train.loop import (
     Logger,
     TrainingStopped,  # noqa: F401 (a re-export)
@@ -85,8 +85,8 @@ def build(config: Any, *, mesh: jax.sharding.Mesh | None = None, train_source: S
             remat=config.train.remat, remat_impl=config.train.remat_impl,
             remat_segments=config.train.remat_segments)
 
-    step = make_parallel_step(make_step, config.train.parallel, mesh,
-                              compiler_options=parse_compiler_options(config.train.compiler_options) or None)
+    options = resolve_compiler_options(config.train.compiler_options, jax.default_backend())
+    step = make_parallel_step(make_step, config.train.parallel, mesh, compiler_options=options or None)
     predict = eval_loop.make_predict(functional.make_eval_forward(graphdef_eval), flip_tta=config.eval.flip_tta)
     return Run(mesh=mesh, model_config=mcfg, train_source=train_source, tx=tx, schedule=schedule,
                total_steps=total, steps_per_epoch=steps_per_epoch, step=step, predict=predict)
