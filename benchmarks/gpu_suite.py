@@ -33,7 +33,7 @@ and ``highest`` (set through ``JAX_DEFAULT_MATMUL_PRECISION`` in the child: on a
 (``DIR/gpu_sweep.json``, in ``gpu_suite.md`` too). It runs last, so a sweep cut short by the
 budget leaves the main table whole.
 
-``--dry-run``: tiny sizes (64x128, batch 2, bc=4, 1024^2 matmul; the sweep at batch 1, then 4 at ``highest``)
+``--dry-run``: tiny sizes (64x128, batch 2, bc=4, 1024^2 matmul; the sweep at one point, batch 4 at ``highest``)
 on whatever backend there is, to check the script end to end on a CPU machine.
 """
 
@@ -67,9 +67,9 @@ def suite_options(dtype: str, *, dry_run: bool) -> tsb.Options:
 
 def sweep_points(*, dry_run: bool) -> list[tuple[int, str]]:
     """``(batch, matmul precision)`` of the float32 train-step sweep: the other batches at JAX's
-    default precision, then the main batch at the two higher precisions (``dry_run``: two points)."""
-    if dry_run:  # one point per axis: each point is a child that compiles its own step
-        return [(1, "default"), (4, "highest")]
+    default precision, then the main batch at the two higher precisions (``dry_run``: one point)."""
+    if dry_run:  # one point off the main run's batch and precision: each point is a child that compiles its step
+        return [(4, "highest")]
     main = suite_options("float32", dry_run=dry_run).batch
     return [(b, "default") for b in (4, 32)] + [(main, p) for p in ("high", "highest")]
 

@@ -58,7 +58,8 @@ def test_four_devices_with_tied_remat_train_as_one_device_without(device_runs):
     np.testing.assert_allclose(four["grad_norms"][0], one["grad_norms"][0], rtol=1e-5)
     np.testing.assert_allclose(four["losses"], one["losses"], rtol=1e-4)
     np.testing.assert_allclose(four["grad_norms"], one["grad_norms"], rtol=2e-4)
-    np.testing.assert_allclose(four["checksum"], one["checksum"], rtol=2e-4)
+    # Each such flip moves the parameters' sum (about 1.6e3) by up to 2 * lr (1e-3) a step.
+    np.testing.assert_allclose(four["checksum"], one["checksum"], rtol=1e-3)
 
 
 @pytest.mark.parametrize("mode", ["shard_map", "pmap"])

@@ -90,7 +90,7 @@ def test_the_sweep_runs_each_batch_and_precision_in_its_child(dry_run):
     out, summary, _ = dry_run
     sweep = json.loads((out / "gpu_sweep.json").read_text())
     assert sweep == summary["sweep"]
-    assert [(r["batch"], r["precision"]) for r in sweep] == [(1, "default"), (4, "highest")]
+    assert [(r["batch"], r["precision"]) for r in sweep] == [(4, "highest")]
     for row in sweep:
         train = row["train"]
         assert "error" not in train, row
@@ -98,12 +98,14 @@ def test_the_sweep_runs_each_batch_and_precision_in_its_child(dry_run):
         # The child ran under the precision asked for (None: JAX's default).
         expected = None if row["precision"] == "default" else row["precision"]
         assert train["env_start"]["jax_default_matmul_precision"] == expected, row
-    # One image of work per sample: batch 4's step does about 4x batch 1's FLOPs.
-    assert 3.5 < sweep[1]["train"]["flops"] / sweep[0]["train"]["flops"] < 4.5
+    # One image of work per sample: batch 4's step does about twice the main run's (batch 2).
+    main = summary["runs"]["float32"]["train"]
+    assert main["setting"]["batch"] == 2
+    assert 1.75 < sweep[0]["train"]["flops"] / main["flops"] < 2.25
     table = (out / "gpu_suite.md").read_text()
     rows = [line for line in table.split("Sweep: float32 train step")[1].splitlines() if line.startswith("| ") and
             line.split("|")[1].strip().isdigit()]
-    assert [r.split("|")[1:3] for r in rows] == [[" 1 ", " default "], [" 4 ", " highest "]]
+    assert [r.split("|")[1:3] for r in rows] == [[" 4 ", " highest "]]
 
 
 def test_a_sweep_point_out_of_memory_is_retried_with_remat(monkeypatch):

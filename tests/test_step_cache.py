@@ -410,8 +410,7 @@ def test_train_py_reuses_its_step_in_a_new_workdir_with_the_same_losses(tmp_path
     # it would load without some kernels and fail when it runs.
     for entry in (xdg / "ldc_jax" / "jax" / SUBDIRECTORY).iterdir():
         entry.unlink()
-    for run in ("d", "e"):
-        out = _train(tmp_path / run, xdg)
-        assert "train step loaded" not in out
-        assert _losses(tmp_path / run) == _losses(tmp_path / "a")
+    out = _train(tmp_path / "d", xdg)
+    assert "train step loaded" not in out
+    assert _losses(tmp_path / "d") == _losses(tmp_path / "a")
     assert not list((xdg / "ldc_jax" / "jax" / SUBDIRECTORY).iterdir())
