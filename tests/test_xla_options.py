@@ -47,8 +47,8 @@ def test_auto_stands_for_the_backends_defaults_and_later_entries_override_it():
     assert resolve_compiler_options("auto", "gpu") == {}
     assert resolve_compiler_options("", "cpu") == {}  # no auto: nothing but what is named
     assert resolve_compiler_options("xla_cpu_enable_fast_math=false", "cpu") == {"xla_cpu_enable_fast_math": False}
-    assert resolve_compiler_options(" auto , xla_cpu_enable_fast_math=true", "cpu") == {**ynn_off,
-                                                                                        "xla_cpu_enable_fast_math": True}
+    fast_math = {"xla_cpu_enable_fast_math": True}
+    assert resolve_compiler_options(" auto , xla_cpu_enable_fast_math=true", "cpu") == {**ynn_off, **fast_math}
     assert resolve_compiler_options("auto,xla_cpu_experimental_ynn_fusion_type=ynn_fusion_type_elementwise", "cpu") == {
         "xla_cpu_experimental_ynn_fusion_type": "ynn_fusion_type_elementwise"}
     with pytest.raises(ValueError, match="'auto' is given twice"):
