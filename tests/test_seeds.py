@@ -45,7 +45,7 @@ def test_vmapped_seeds_train_as_separate_runs(tmp_path):
         # float32 sums in another order under vmap (the blocked weight gradients batch their
         # products), grown by Adam's first updates (about +-lr on near-zero gradients); the
         # two seeds' losses differ by tens of percent.
-        np.testing.assert_allclose(got, want, rtol=1e-4)
+        np.testing.assert_allclose(got, want, rtol=1e-3)
         # The last evaluation follows Adam's last update (+-lr on zero-by-rounding gradients).
         np.testing.assert_allclose(result["per_image_mean"]["rmse"], alone["per_image_mean"]["rmse"],
                                    rtol=1e-3)

@@ -167,6 +167,7 @@ def test_build_passes_the_remat_settings_to_the_step(monkeypatch):
     monkeypatch.setattr(ldcnet.nnx, "remat", counting_checkpoint)
     batch = {k: np.zeros((2, 32, 64, c), np.float32) for k, c in (("rgb", 3), ("gray", 1), ("sparse", 1), ("gt", 1))}
     config = tiny.get_config()
+    config.train.compiler_options = ""  # jax.jit takes compiler options only at the top level, not under make_jaxpr
     for remat, impl, segments, want in (
         (False, "tied", "*", {}),
         (True, "checkpoint", "*", {"checkpoint": 22}),

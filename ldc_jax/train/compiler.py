@@ -18,7 +18,9 @@ unknown names and bad values when the function compiles.
 The entry ``auto`` (the default) stands for the options measured best on the
 backend the step compiles for, ``BACKEND_DEFAULTS``; entries after it add to
 them or override them (``auto,xla_cpu_scheduler_type=...``). A list without
-``auto`` gives XLA only what it names, and ``""`` gives it nothing.
+``auto`` gives XLA only what it names, and ``""`` gives it nothing. ``jax.jit``
+takes compiler options only at the top level: to trace ``build``'s step inside
+another transformation (``jax.make_jaxpr``, an outer ``jax.jit``), set ``""``.
 """
 
 from __future__ import annotations
