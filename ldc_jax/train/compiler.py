@@ -33,7 +33,7 @@ _NAME = re.compile(r"xla_[a-z0-9_]+")
 
 # What ``auto`` stands for, per ``jax.default_backend()``. On XLA:CPU the YNNPACK fusions take
 # their inputs materialised: off, the step holds fewer temporaries, loads from the step cache
-# sooner and runs its first call sooner, at the same step time (benchmarks/README.md,
+# sooner and runs its first call sooner; its step time moved less than the drift between runs (benchmarks/README.md,
 # "Compile and CPU options").
 BACKEND_DEFAULTS: dict[str, str] = {"cpu": "xla_cpu_experimental_ynn_fusion_type="}
 
